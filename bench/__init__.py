@@ -1,0 +1,1 @@
+"""Benchmarks of mks against its peer libraries; run ``python -m bench NAME``."""

@@ -1,0 +1,3 @@
+from mks.cli import entry
+
+entry()

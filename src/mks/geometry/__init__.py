@@ -1,0 +1,1 @@
+"""Geometry: normals, filters, RANSAC models, organized and Euclidean segmentation, ground filtering, ICP."""

@@ -1,0 +1,1 @@
+"""File I/O: point clouds (PCD, PLY), meshes, the frame's own NPZ, CSV/TSV feature tables."""

@@ -1,0 +1,1 @@
+"""Models: feature models and matching, point-pair-feature detection, shape descriptors and classifiers."""

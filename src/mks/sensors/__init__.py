@@ -1,0 +1,1 @@
+"""The multisensor kernel: physical and logical sensors, the specification, fusion and tasks."""

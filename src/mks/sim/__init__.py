@@ -1,0 +1,1 @@
+"""The simulated world: scenes, primitives and procedural objects, ray casting, simulated sensors."""
