@@ -229,7 +229,9 @@ class Frame:
         """Rows whose location is finite, shape (N,), bool."""
         if not self.has_xyz:
             return np.ones(self.n, dtype=bool)
-        return np.isfinite(self.xyz).all(axis=1)
+        # Column by column: np.isfinite(xyz).all(axis=1) is ~10x slower on (N, 3) arrays in numpy 2.
+        x, y, z = (self._fields[c] for c in XYZ)
+        return np.isfinite(x) & np.isfinite(y) & np.isfinite(z)
 
     def image(self, name: str) -> np.ndarray:
         """A field as an image of shape (height, width) or (height, width, count); a view."""

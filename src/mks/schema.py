@@ -117,7 +117,17 @@ class FieldSchema:
                     raise SchemaError(f"{where}field {self.name!r} ({dt}) holds NaN or inf")
                 if not np.array_equal(arr, np.round(arr)):
                     raise SchemaError(f"{where}field {self.name!r} ({dt}) holds non-integer values")
-            arr = arr.astype(dt)
+            if dt.kind in "iu" and arr.size and arr.dtype.kind in "iuf":
+                # A cast that wraps around (-1 -> 4294967295) would be silent garbage.
+                info = np.iinfo(dt)
+                lo, hi = arr.min(), arr.max()
+                if lo < info.min or hi > info.max:
+                    raise SchemaError(f"{where}field {self.name!r}: values [{lo}, {hi}] do not fit {dt}")
+            with np.errstate(over="ignore"):
+                cast = arr.astype(dt)
+            if dt.kind == "f" and arr.dtype.kind == "f" and np.any(np.isinf(cast) & np.isfinite(arr)):
+                raise SchemaError(f"{where}field {self.name!r}: values overflow {dt}")
+            arr = cast
         if arr.size and (math.isfinite(self.valid_min) or math.isfinite(self.valid_max)):
             arr = self._check_range(arr, on_range, where)
         return arr

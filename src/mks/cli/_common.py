@@ -9,22 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from mks.errors import ConfigError, InputError
-
-
-def check_output_path(path: str | os.PathLike, *, force: bool = False) -> Path:
-    """Refuse to overwrite an existing file without ``force``, and require the parent folder to exist."""
-    out = Path(path)
-    if str(path) == "-":
-        return out
-    if out.is_dir():
-        raise InputError(f"{out}: is a directory, expected an output file path")
-    if out.exists() and not force:
-        raise InputError(f"{out}: already exists; pass --force to overwrite it")
-    parent = out.parent if str(out.parent) else Path(".")
-    if not parent.is_dir():
-        raise InputError(f"{out}: output folder {parent} does not exist")
-    return out
+from mks.errors import ConfigError
+from mks.io._common import check_output_path  # noqa: F401  (re-exported: one rule for every writer)
 
 
 def to_jsonable(obj):

@@ -1,0 +1,143 @@
+"""Normals, voxel-grid downsampling and RANSAC plane fitting: mks against Open3D and PCL's command-line tools.
+
+Input: the organized 640x480 stereo scene ``pcl/table_scene_mug_stereo_textured.pcd`` (its finite points for the
+unorganized cases). PCL tools run as subprocesses on a PCD written once; their time is the compute time each tool
+prints itself (file input and output excluded), the median over the repeats.
+"""
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from bench.harness import Measurement, measure, optional_import
+
+DATA = Path(os.environ.get("MKS_SHARED_DATA", Path(__file__).resolve().parents[1].parent / "shared" / "data"))
+SCENE = DATA / "pcl" / "table_scene_mug_stereo_textured.pcd"
+
+
+def _pcl_time(cmd: list[str], pattern: str, repeat: int) -> tuple[float | None, str]:
+    """Median of the compute time (ms) a PCL tool prints, and its last output line."""
+    times, last = [], ""
+    for _ in range(repeat):
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+        text = proc.stdout + proc.stderr
+        m = re.search(pattern, text)
+        if proc.returncode != 0 or m is None:
+            return None, text.strip().splitlines()[-1] if text.strip() else f"exit {proc.returncode}"
+        times.append(float(m.group(1)) / 1000.0)
+        last = text
+    return float(np.median(times)), last
+
+
+def _pcl(case: str, tool: str, args: list[str], pattern: str, repeat: int, note: str = "") -> tuple[Measurement, str]:
+    exe = shutil.which(tool)
+    if exe is None:
+        return measure(case, f"PCL {tool}", None, note="pcl-tools not installed"), ""
+    t, out = _pcl_time([exe, *args], pattern, repeat)
+    if t is None:
+        return measure(case, f"PCL {tool}", None, note=f"failed: {out}"), ""
+    return Measurement(case, f"PCL {tool}", t, repeat, note or "compute time printed by the tool"), out
+
+
+def run(quick: bool = False):
+    import mks.io
+    from mks.frame import Frame
+    from mks.geometry.filters import voxel_down_sample
+    from mks.geometry.normals import estimate_normals, estimate_normals_array
+    from mks.geometry.ransac import fit_plane
+
+    o3d = optional_import("open3d")
+    rows: list[Measurement] = []
+    notes: list[str] = []
+    repeat = 2 if quick else 5
+    scene = mks.io.read(SCENE).without_fields("rgb", "alpha")
+    pts = np.asarray(scene.finite().xyz, dtype=np.float64)
+    if quick:
+        pts = pts[:: max(1, len(pts) // 20000)]
+    n = len(pts)
+    cloud = Frame.from_xyz(pts)
+    tmp = Path(tempfile.mkdtemp(prefix="mks_bench_geometry_"))
+    unorg_pcd = tmp / "unorganized.pcd"
+    org_pcd = tmp / "organized.pcd"
+    mks.io.write(Frame.from_xyz(pts.astype(np.float32)), unorg_pcd, encoding="binary")  # PCL tools want float32
+    mks.io.write(scene, org_pcd, encoding="binary")
+    pc = None
+    if o3d is not None:
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+        notes.append(f"Open3D {o3d.__version__}")
+    else:
+        notes.append("Open3D not installed: its rows are skipped")
+
+    # ------------------------------------------------------------------------------------------- normals
+    case = f"normals k=16 ({n} pts)"
+    rows.append(measure(case, "mks estimate_normals_array", lambda: estimate_normals_array(pts, k=16),
+                        repeat=repeat, is_mks=True, note="oriented to the viewpoint"))
+    if pc is not None:
+        def o3d_normals():
+            p = o3d.geometry.PointCloud(pc)
+            p.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(16))
+        rows.append(measure(case, "Open3D estimate_normals", o3d_normals, repeat=repeat, note="not oriented"))
+        mine, _ = estimate_normals_array(pts, k=16)
+        p = o3d.geometry.PointCloud(pc)
+        p.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(16))
+        agree = np.abs(np.einsum("ij,ij->i", mine, np.asarray(p.normals)))
+        notes.append(f"normals k=16: |cos| between mks and Open3D normals: median {np.median(agree):.6f}, "
+                     f"{np.mean(agree > 0.999) * 100:.2f}% above 0.999")
+    m, _ = _pcl(case, "pcl_normal_estimation", [str(unorg_pcd), str(tmp / "ne.pcd"), "-k", "16"],
+                r"Computed normals in ([\d.]+) ms", repeat)
+    rows.append(m)
+
+    if not quick:
+        case = "normals organized 640x480"
+        rows.append(measure(case, "mks estimate_normals (integral images)", lambda: estimate_normals(scene),
+                            repeat=repeat, is_mks=True, note="depth-dependent window 4 px at 1 m"))
+        m, _ = _pcl(case, "pcl_normal_estimation", [str(org_pcd), str(tmp / "ne_org.pcd"), "-radius", "10"],
+                    r"Computed normals in ([\d.]+) ms", repeat,
+                    note="IntegralImageNormalEstimation, smoothing 10; compute time printed by the tool")
+        rows.append(m)
+        rows.append(measure(case, "Open3D", None, note="no organized-image normal estimation"))
+
+    # --------------------------------------------------------------------------------------------- voxel
+    case = f"voxel 0.01 m ({n} pts)"
+    out, _ = voxel_down_sample(cloud, 0.01)
+    rows.append(measure(case, "mks voxel_down_sample", lambda: voxel_down_sample(cloud, 0.01), repeat=repeat,
+                        is_mks=True, note=f"{out.n} voxels"))
+    if pc is not None:
+        o = pc.voxel_down_sample(0.01)
+        rows.append(measure(case, "Open3D voxel_down_sample", lambda: pc.voxel_down_sample(0.01), repeat=repeat,
+                            note=f"{len(o.points)} voxels"))
+    m, text = _pcl(case, "pcl_voxel_grid", [str(unorg_pcd), str(tmp / "vg.pcd"), "-leaf", "0.01,0.01,0.01"],
+                   r"Computing \[done, ([\d.]+) ms", repeat)
+    if text:
+        k = re.search(r"Computing \[done, [\d.]+ ms : (\d+) points", text)
+        m.note = f"{k.group(1) if k else '?'} voxels; compute time printed by the tool"
+    rows.append(m)
+
+    # --------------------------------------------------------------------------------------------- plane
+    case = f"RANSAC plane t=0.01 ({n} pts)"
+    res = fit_plane(pts, threshold=0.01)
+    rows.append(measure(case, "mks fit_plane", lambda: fit_plane(pts, threshold=0.01), repeat=repeat,
+                        is_mks=True, note=f"{res.inlier_count} inliers, {res.iterations} iterations"))
+    if pc is not None:
+        _, inl = pc.segment_plane(distance_threshold=0.01, ransac_n=3, num_iterations=1000)
+        rows.append(measure(case, "Open3D segment_plane", lambda: pc.segment_plane(
+            distance_threshold=0.01, ransac_n=3, num_iterations=1000), repeat=repeat,
+            note=f"{len(inl)} inliers, up to 1000 iterations"))
+        res_eq = fit_plane(pts, threshold=0.01, max_iterations=1000, confidence=0.99999999)
+        rows.append(measure(case, "mks fit_plane confidence=0.99999999", lambda: fit_plane(
+            pts, threshold=0.01, max_iterations=1000, confidence=0.99999999), repeat=repeat, is_mks=True,
+            note=f"{res_eq.inlier_count} inliers, {res_eq.iterations} iterations (Open3D's default confidence)"))
+    m, text = _pcl(case, "pcl_sac_segmentation_plane", [str(unorg_pcd), str(tmp / "sac.pcd"), "-thresh", "0.01"],
+                   r"\[done, ([\d.]+) ms, plane has", repeat)
+    if text:
+        k = re.search(r"plane has : (\d+) points", text)
+        m.note = f"{k.group(1) if k else '?'} inliers, up to 1000 iterations; compute time printed by the tool"
+    rows.append(m)
+    shutil.rmtree(tmp, ignore_errors=True)
+    return rows, notes

@@ -1,0 +1,120 @@
+"""SPG build (m = 12, T = inf and finite) for 100k and 1M uniform random 3-D points, against raw k-NN peers.
+
+Peers: scipy cKDTree (build + k-NN query, alone, with symmetric CSR assembly, and with the queries issued in the
+tree's leaf order), pykdtree, scikit-learn ``kneighbors_graph`` and Open3D's tensor KNN (build + query). The input
+is shuffled (uniform random), so query order matters: mks queries cell by cell. Every implementation runs single-threaded (workers=1,
+n_jobs=1, OMP_NUM_THREADS=1 for pykdtree/Open3D when the caller sets it). The finite threshold is 0.7 x the
+expected 12-NN radius of a uniform cloud, so that many rows have fewer than 12 neighbours within T.
+
+Targets: mks SPG <= 1.1 x the fastest raw k-NN peer in the same case; peak memory <= 1.5 x (CSR result + tree).
+"""
+from __future__ import annotations
+
+import math
+import tracemalloc
+
+import numpy as np
+
+from bench.harness import Measurement, measure, optional_import
+
+M = 12
+
+
+def _threshold(n: int) -> float:
+    return 0.7 * (M / (4.0 / 3.0 * math.pi * n)) ** (1.0 / 3.0)
+
+
+def _scipy_csr(X, T):
+    """The obvious scipy SPG: cKDTree k-NN (k = m + 1), a directed CSR, then G.maximum(G.T)."""
+    import scipy.sparse as sp
+    from scipy.spatial import cKDTree
+
+    n = len(X)
+    d, i = cKDTree(X).query(X, M + 1, distance_upper_bound=T)
+    d, i = d[:, 1:], i[:, 1:]
+    ok = i < n
+    rows = np.repeat(np.arange(n), ok.sum(axis=1))
+    G = sp.csr_matrix((d[ok], (rows, i[ok])), shape=(n, n))
+    return G.maximum(G.T)  # note: drops zero-distance edges and ties beyond the m-th
+
+
+def _tree_order_query(X, T):
+    """Raw k-NN with the queries issued in the tree's own leaf order (the locality trick mks uses), unpermuted."""
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(X)
+    d, i = tree.query(X[tree.indices], M + 1, distance_upper_bound=T)
+    out_d, out_i = np.empty_like(d), np.empty_like(i)
+    out_d[tree.indices], out_i[tree.indices] = d, i
+    return out_d, out_i
+
+
+def _tree_bytes(n: int, k: int) -> int:
+    """cKDTree's own memory (its C++ allocations are invisible to tracemalloc): a copy of the data, the index
+    array and about 2n/leafsize nodes of ~100 bytes."""
+    return n * k * 8 + n * 8 + (2 * n // 16) * 100
+
+
+def _peak_bytes(fn) -> int:
+    tracemalloc.start()
+    try:
+        fn()
+        return tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+
+
+def run(quick: bool = False):
+    from scipy.spatial import cKDTree
+    from sklearn.neighbors import kneighbors_graph
+
+    from mks.spatial.graph import proximity_graph
+
+    pykdtree = optional_import("pykdtree.kdtree")
+    o3d = optional_import("open3d")
+    rows: list[Measurement] = []
+    notes: list[str] = []
+    sizes = [20_000] if quick else [100_000, 1_000_000]
+    rng = np.random.default_rng(0)
+    proximity_graph(rng.random((2000, 3)), m=M)  # compile the numba kernels outside the timings
+    for n in sizes:
+        X = rng.random((n, 3))
+        repeat, warmup = (3, 1) if n <= 100_000 else (2, 0)
+        for label, T in (("T=inf", math.inf), (f"T={_threshold(n):.4g}", _threshold(n))):
+            case = f"SPG {n // 1000}k pts, m={M}, {label}"
+            kw = dict(repeat=repeat, warmup=warmup)
+            rows.append(measure(case, "mks proximity_graph", lambda: proximity_graph(X, m=M, threshold=T),
+                                is_mks=True, **kw))
+            rows.append(measure(case, "scipy cKDTree build+query (raw k-NN)",
+                                lambda: cKDTree(X).query(X, M + 1, distance_upper_bound=T), **kw))
+            rows.append(measure(case, "scipy cKDTree + CSR assembly", lambda: _scipy_csr(X, T), **kw))
+            rows.append(measure(case, "scipy cKDTree build+query in tree order (raw k-NN)",
+                                lambda: _tree_order_query(X, T), **kw))
+            if pykdtree is not None:
+                rows.append(measure(case, "pykdtree build+query (raw k-NN)",
+                                    lambda: pykdtree.KDTree(X).query(
+                                        X, M + 1, distance_upper_bound=None if math.isinf(T) else T), **kw))
+            else:
+                rows.append(measure(case, "pykdtree", None, note="not installed"))
+            if math.isinf(T):
+                rows.append(measure(case, "sklearn kneighbors_graph",
+                                    lambda: kneighbors_graph(X, M, mode="distance", n_jobs=1), **kw))
+            if o3d is not None:
+                def o3d_knn():
+                    nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(X))
+                    if math.isinf(T):
+                        nns.knn_index()
+                        return nns.knn_search(o3d.core.Tensor(X), M + 1)
+                    nns.hybrid_index(T)
+                    return nns.hybrid_search(o3d.core.Tensor(X), T, M + 1)
+                rows.append(measure(case, "Open3D NearestNeighborSearch (raw k-NN)", o3d_knn, **kw))
+            else:
+                rows.append(measure(case, "Open3D", None, note="not installed"))
+            G = proximity_graph(X, m=M, threshold=T)
+            csr = G.data.nbytes + G.indices.nbytes + G.indptr.nbytes
+            peak = _peak_bytes(lambda: proximity_graph(X, m=M, threshold=T))
+            tree = _tree_bytes(n, 3)
+            notes.append(f"{case}: {G.nnz // 2} edges; peak traced memory {peak / 2**20:.0f} MiB = "
+                         f"{peak / (csr + tree):.2f} x (CSR {csr / 2**20:.0f} MiB + tree {tree / 2**20:.0f} MiB)")
+            del G
+    return rows, notes

@@ -1,0 +1,34 @@
+"""Row-wise helpers for (N, 3) arrays that avoid numpy's slow reductions over a short last axis.
+
+``np.isfinite(a).all(axis=1)``, ``a.min(axis=0)`` and ``(a * a).sum(axis=1)`` on an (N, 3) array run 10 to 30
+times slower than the same work done column by column (numpy 2.x), which dominates simple filters.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+def finite_rows(a: np.ndarray) -> np.ndarray:
+    """Rows of a 2-D array whose entries are all finite, shape (N,), bool."""
+    a = np.asarray(a)
+    if a.ndim != 2 or a.shape[1] == 0:
+        return np.isfinite(a).reshape(len(a), -1).all(axis=1)
+    out = np.isfinite(a[:, 0])
+    for j in range(1, a.shape[1]):
+        out &= np.isfinite(a[:, j])
+    return out
+
+
+def column_min(a: np.ndarray) -> np.ndarray:
+    """Minimum of each column of an (N, k) array with N > 0, shape (k,)."""
+    return np.array([a[:, j].min() for j in range(a.shape[1])])
+
+
+def column_mean(a: np.ndarray) -> np.ndarray:
+    """Mean of each column of an (N, k) array with N > 0, shape (k,)."""
+    return np.array([a[:, j].mean() for j in range(a.shape[1])])
+
+
+def row_dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise dot products of two (N, k) arrays, shape (N,)."""
+    return np.einsum("ij,ij->i", a, b)

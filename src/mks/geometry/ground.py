@@ -1,0 +1,246 @@
+"""Ground filtering of airborne or terrestrial laser points: the simple morphological filter (SMRF).
+
+SMRF (Pingel, Clarke & McBride 2013) is a progressive morphological filter (Zhang et al. 2003) with a
+slope-adaptive final test:
+
+1. grid the points into a minimum-elevation surface of ``cell`` metres, fill empty cells by interpolation, and
+   drop isolated low outliers (cells far below their neighbourhood's median);
+2. open the surface with disks of growing radius up to ``max_window`` metres; a cell whose elevation drops by
+   more than ``slope * radius`` at some step is an object cell (buildings and trees disappear at the window that
+   spans them, terrain of slope below ``slope`` never drops that much);
+3. interpolate a provisional bare-earth model (DEM) from the remaining cells;
+4. a point is ground when it lies within ``threshold + scalar * local DEM slope`` metres of the DEM, so that
+   steep terrain tolerates the larger errors of the interpolation there.
+
+The errors follow the ISPRS filter comparison (Sithole & Vosselman 2004): type I = ground points rejected,
+type II = object points accepted as ground, total = all misclassified, each as a fraction.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from scipy import ndimage
+from scipy import sparse
+from scipy.sparse.linalg import spsolve
+
+from mks.errors import InputError
+from mks.frame import Frame
+from mks.geometry._rows import column_mean
+
+
+@dataclasses.dataclass
+class GroundFilter:
+    """The simple morphological filter; fit on a cloud, then classify its points or others in the same area.
+
+    Parameters
+    ----------
+    cell : float
+        Grid cell in metres; about the point spacing (ISPRS samples: 1-1.5 m).
+    slope : float
+        Largest terrain slope (rise over run) of the opening step.
+    max_window : float
+        Radius in metres of the largest opening disk: about the half-width of the largest building.
+    threshold : float
+        Metres a ground point may lie from the DEM on flat terrain.
+    scalar : float
+        Metres of extra tolerance per unit of DEM slope.
+    low_outlier : float
+        Metres below the median of the 5x5-cell neighbourhood at which a cell minimum is an outlier (multipath
+        and other false low returns) and is ignored; ``inf`` disables the test.
+
+    Attributes
+    ----------
+    dem_ : ndarray, shape (rows, cols)
+        Provisional bare-earth elevation after :meth:`fit`, in the coordinates of the fitted points.
+    origin_ : ndarray, shape (2,)
+        x, y of the grid corner.
+    ground_ : ndarray, shape (N,), bool
+        Classification of the fitted points.
+    """
+
+    cell: float = 1.0
+    slope: float = 0.15
+    max_window: float = 18.0
+    threshold: float = 0.5
+    scalar: float = 1.25
+    low_outlier: float = 5.0
+
+    def __post_init__(self):
+        for name in ("cell", "max_window", "threshold"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise InputError(f"ground filter: {name} must be a positive number, got {v!r}")
+        for name in ("slope", "scalar"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0):
+                raise InputError(f"ground filter: {name} must be a non-negative number, got {v!r}")
+        if not self.low_outlier > 0:
+            raise InputError(f"ground filter: low_outlier must be positive (or inf), got {self.low_outlier!r}")
+
+    def fit(self, points: np.ndarray) -> "GroundFilter":
+        """Build the bare-earth model from ``points`` (N, 3) metres and classify them (``ground_``)."""
+        pts = _check_points(points)
+        self.origin_ = pts[:, :2].min(axis=0)
+        rc = np.floor((pts[:, :2] - self.origin_) / self.cell).astype(np.int64)
+        shape = tuple(rc.max(axis=0) + 1)
+        zmin = np.full(shape, np.inf)
+        np.minimum.at(zmin, (rc[:, 0], rc[:, 1]), pts[:, 2])
+        filled = np.isfinite(zmin)
+        if np.isfinite(self.low_outlier):
+            surf = _inpaint(zmin, filled)
+            med = ndimage.median_filter(surf, size=5, mode="nearest")
+            filled &= surf >= med - self.low_outlier
+        surface = _inpaint(zmin, filled)
+        objects = self._progressive_opening(surface)
+        self.dem_ = _inpaint(surface, filled & ~objects)
+        self.ground_ = self.predict(pts)
+        return self
+
+    def fit_predict(self, points: np.ndarray) -> np.ndarray:
+        """:meth:`fit` and return ``ground_``."""
+        return self.fit(points).ground_
+
+    def predict(self, points: np.ndarray) -> np.ndarray:
+        """Ground mask (N,) of points in the fitted area: within the slope-scaled threshold of the DEM."""
+        if not hasattr(self, "dem_"):
+            raise InputError("ground filter: call fit() before predict()")
+        pts = _check_points(points)
+        # Cell centres sit at (i + 0.5) * cell, so a point's fractional cell coordinate is shifted by 0.5.
+        coords = ((pts[:, :2] - self.origin_) / self.cell - 0.5).T
+        dem = ndimage.map_coordinates(self.dem_, coords, order=1, mode="nearest")
+        gr, gc = np.gradient(self.dem_, self.cell)
+        grad = np.hypot(gr, gc)
+        slope = ndimage.map_coordinates(grad, coords, order=1, mode="nearest")
+        return np.abs(pts[:, 2] - dem) <= self.threshold + self.scalar * slope
+
+    def _progressive_opening(self, surface: np.ndarray) -> np.ndarray:
+        objects = np.zeros(surface.shape, dtype=bool)
+        current = surface
+        for radius in range(1, int(np.ceil(self.max_window / self.cell)) + 1):
+            opened = _disk_filter(_disk_filter(current, radius, ndimage.minimum_filter1d, np.minimum),
+                                  radius, ndimage.maximum_filter1d, np.maximum)
+            objects |= current - opened > self.slope * radius * self.cell
+            current = opened
+        return objects
+
+
+def _disk_filter(img: np.ndarray, radius: int, filter1d, combine) -> np.ndarray:
+    """Grey erosion or dilation by the disk ``dx² + dy² <= radius²`` (edges replicated).
+
+    The disk is a stack of horizontal segments, one per row offset: a 1-D running min / max per segment
+    length (van Herk / Gil-Werman, O(1) per pixel) and a shifted combine, O(radius) per pixel instead of the
+    O(radius²) of a 2-D footprint.
+    """
+    h = img.shape[0]
+    out = None
+    rows = np.arange(h)
+    by_width = {}
+    for dy in range(-radius, radius + 1):
+        half = int(np.floor(np.sqrt(radius * radius - dy * dy)))
+        if half not in by_width:
+            by_width[half] = filter1d(img, 2 * half + 1, axis=1, mode="nearest")
+        shifted = by_width[half][np.clip(rows + dy, 0, h - 1)]
+        out = shifted if out is None else combine(out, shifted, out=out)
+    return out
+
+
+def _inpaint(values: np.ndarray, known: np.ndarray) -> np.ndarray:
+    """Fill the cells not ``known`` with the harmonic (membrane) interpolation of the known ones.
+
+    Each unknown cell equals the mean of its 4-neighbours inside the grid: a sparse linear system over the
+    unknown cells, as the spring / Laplacian in-painting that SMRF uses. Unlike a Delaunay interpolation it is
+    fast on grid points (which are degenerate for qhull) and extrapolates smoothly to the borders.
+    """
+    if known.all():
+        return values.copy()
+    if not known.any():
+        raise InputError("ground filter: no usable grid cell (all points rejected as outliers)")
+    h, w = values.shape
+    unknown = ~known
+    index = np.full((h, w), -1, dtype=np.int64)
+    index[unknown] = np.arange(int(unknown.sum()))
+    m = int(unknown.sum())
+    ur, uc = np.nonzero(unknown)
+    rows, cols, vals = [], [], []
+    rhs = np.zeros(m)
+    degree = np.zeros(m)
+    ids = index[ur, uc]
+    for dr, dc in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+        nr, nc = ur + dr, uc + dc
+        inside = (nr >= 0) & (nr < h) & (nc >= 0) & (nc < w)
+        degree += inside
+        nr, nc, me = nr[inside], nc[inside], ids[inside]
+        nb = index[nr, nc]
+        free = nb >= 0
+        rows.append(me[free])
+        cols.append(nb[free])
+        vals.append(-np.ones(int(free.sum())))
+        np.add.at(rhs, me[~free], values[nr[~free], nc[~free]])
+    rows.append(ids)
+    cols.append(ids)
+    vals.append(degree)
+    A = sparse.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(m, m))
+    out = values.copy()
+    out[ur, uc] = spsolve(A, rhs)
+    return out
+
+
+def _check_points(points) -> np.ndarray:
+    pts = np.asarray(points)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise InputError(f"ground filter: points must have shape (N, 3), got {pts.shape}")
+    pts = pts.astype(np.float64, copy=False)
+    if len(pts) < 3:
+        raise InputError(f"ground filter: needs at least 3 points, got {len(pts)}")
+    if not np.isfinite(pts).all():
+        raise InputError("ground filter: points hold NaN or infinite coordinates; drop them first (Frame.finite())")
+    return pts
+
+
+def classify_ground(frame: Frame, *, settings: GroundFilter | None = None) -> np.ndarray:
+    """Ground mask (N,) of a frame's points; non-finite points are not ground.
+
+    Coordinates are shifted by their mean in float64 before filtering, so that UTM coordinates stored as float32
+    keep their precision.
+    """
+    filt = dataclasses.replace(settings) if settings is not None else GroundFilter()
+    finite = frame.finite_mask()
+    if finite.sum() < 3:
+        raise InputError(f"ground filter: needs at least 3 finite points, the frame has {int(finite.sum())}")
+    pts = np.asarray(frame.xyz, dtype=np.float64)[finite]
+    pts = pts - column_mean(pts)
+    out = np.zeros(frame.n, dtype=bool)
+    out[finite] = filt.fit_predict(pts)
+    return out
+
+
+def filter_errors(predicted: np.ndarray, truth: np.ndarray) -> dict[str, float]:
+    """Type I, type II and total error of a ground classification (Sithole & Vosselman 2004).
+
+    Parameters
+    ----------
+    predicted, truth : ndarray, shape (N,), bool
+        True = ground.
+
+    Returns
+    -------
+    dict
+        ``type1`` (ground rejected / ground), ``type2`` (object accepted / objects), ``total`` (misclassified /
+        all), each a fraction in [0, 1] (NaN when its denominator is 0), and the counts ``n_ground``,
+        ``n_object``.
+    """
+    p = np.asarray(predicted, dtype=bool)
+    t = np.asarray(truth, dtype=bool)
+    if p.shape != t.shape or p.ndim != 1:
+        raise InputError(f"predicted and truth must be equal-length 1-D masks, got {p.shape} and {t.shape}")
+    ng, no = int(t.sum()), int((~t).sum())
+    e1 = int((t & ~p).sum())
+    e2 = int((~t & p).sum())
+    return {
+        "type1": e1 / ng if ng else float("nan"),
+        "type2": e2 / no if no else float("nan"),
+        "total": (e1 + e2) / t.size if t.size else float("nan"),
+        "n_ground": ng,
+        "n_object": no,
+    }

@@ -1,0 +1,226 @@
+"""Pose refinement by the iterative closest point algorithm, point-to-point and point-to-plane, with trimming.
+
+Each iteration pairs every source point with its nearest target point (a k-d tree built once), drops pairs
+farther than ``max_correspondence_distance``, keeps the ``trim_fraction`` closest of the rest (trimmed ICP after
+Chetverikov et al. 2002, which tolerates partial overlap), and solves for the pose increment:
+
+- ``point_to_point``: the closed-form least-squares rotation and translation (Kabsch / Umeyama, by SVD);
+- ``point_to_plane``: the distance along the target normals, linearised in the rotation (Low 2004), solved as a
+  6x6 least-squares system about the correspondences' centroid for conditioning.
+
+Iteration stops when an increment moves no source point by more than ``tolerance`` metres.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
+
+from mks.errors import InputError
+from mks.frame import Frame
+from mks.geometry._rows import column_mean, finite_rows, row_dot
+from mks.geometry.normals import estimate_normals_array
+from mks.transform import check_transform
+
+METHODS = ("point_to_plane", "point_to_point")
+
+
+@dataclasses.dataclass(frozen=True)
+class IcpResult:
+    """Outcome of :func:`icp`.
+
+    Attributes
+    ----------
+    T_target_source : ndarray, shape (4, 4)
+        Refined pose: ``p_target = T_target_source @ p_source``.
+    rmse : float
+        RMS point-to-point distance of the kept correspondences at the final pose, metres (NaN if none).
+    fitness : float
+        Kept correspondences / finite source points, in [0, 1].
+    inlier_count : int
+        Number of kept correspondences at the final pose.
+    iterations : int
+        Iterations run.
+    converged : bool
+        True if the last increment moved no source point by more than the tolerance.
+    inliers : ndarray of int, shape (K,)
+        Source rows (into the input, NaN rows counted) of the kept correspondences.
+    correspondences : ndarray of int, shape (K,)
+        Their target rows (into the input target).
+    """
+
+    T_target_source: np.ndarray
+    rmse: float
+    fitness: float
+    inlier_count: int
+    iterations: int
+    converged: bool
+    inliers: np.ndarray = dataclasses.field(repr=False, default_factory=lambda: np.zeros(0, dtype=np.int64))
+    correspondences: np.ndarray = dataclasses.field(repr=False,
+                                                    default_factory=lambda: np.zeros(0, dtype=np.int64))
+
+
+def _as_points(obj, name: str) -> np.ndarray:
+    pts = obj.xyz if isinstance(obj, Frame) else np.asarray(obj)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise InputError(f"icp: {name} points must have shape (N, 3), got {pts.shape}")
+    return np.asarray(pts, dtype=np.float64)
+
+
+def kabsch(source: np.ndarray, target: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+    """Least-squares rigid pose ``T_target_source`` mapping paired points ``source`` (K, 3) onto ``target`` (K, 3).
+
+    Raises
+    ------
+    InputError
+        If fewer than 3 pairs are given.
+    """
+    p = np.asarray(source, dtype=np.float64)
+    q = np.asarray(target, dtype=np.float64)
+    if p.shape != q.shape or p.ndim != 2 or p.shape[1] != 3:
+        raise InputError(f"kabsch needs two (K, 3) arrays of the same shape, got {p.shape} and {q.shape}")
+    if len(p) < 3:
+        raise InputError(f"kabsch needs at least 3 point pairs, got {len(p)}")
+    w = np.ones(len(p)) if weights is None else np.asarray(weights, dtype=np.float64)
+    w = w / w.sum()
+    cp = w @ p
+    cq = w @ q
+    H = (p - cp).T @ ((q - cq) * w[:, None])
+    U, _, Vt = np.linalg.svd(H)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0])
+    R = Vt.T @ D @ U.T
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = cq - R @ cp
+    return T
+
+
+def _point_to_plane_step(p: np.ndarray, q: np.ndarray, n: np.ndarray) -> np.ndarray:
+    c = column_mean(p)
+    pc = p - c
+    A = np.concatenate([np.cross(pc, n), n], axis=1)
+    b = -np.einsum("ij,ij->i", p - q, n)
+    AtA = A.T @ A
+    # A tiny ridge keeps directions the geometry does not constrain (a single plane) from running away.
+    AtA += np.eye(6) * (1e-12 * np.trace(AtA) + 1e-300)
+    x = np.linalg.solve(AtA, A.T @ b)
+    R = Rotation.from_rotvec(x[:3]).as_matrix()
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = c - R @ c + x[3:]
+    return T
+
+
+def _trim(dist: np.ndarray, fraction: float) -> np.ndarray:
+    """Indices of the ``fraction`` smallest finite distances."""
+    ok = np.flatnonzero(np.isfinite(dist))
+    keep = int(np.ceil(fraction * len(ok)))
+    if keep < len(ok):
+        part = np.argpartition(dist[ok], keep - 1)[:keep]
+        ok = ok[part]
+    return ok
+
+
+def icp(source, target, *, target_normals: np.ndarray | None = None, T_init: np.ndarray | None = None,
+        method: str = "point_to_plane", max_iterations: int = 30,
+        max_correspondence_distance: float | None = None, trim_fraction: float = 0.9,
+        tolerance: float = 1e-6, normal_k: int = 16, workers: int = -1) -> IcpResult:
+    """Refine the pose of ``source`` on ``target``.
+
+    Parameters
+    ----------
+    source : Frame or array_like, shape (N, 3)
+        Points to move, metres. NaN rows are ignored.
+    target : Frame or array_like, shape (M, 3)
+        Fixed points, metres. A frame's normals are used as ``target_normals`` if it has them.
+    target_normals : array_like, shape (M, 3), optional
+        Unit normals of the target (point-to-plane); estimated with ``normal_k`` neighbours when missing.
+    T_init : array_like, shape (4, 4), optional
+        Initial ``T_target_source``; default identity.
+    method : {"point_to_plane", "point_to_point"}
+    max_iterations : int
+        Upper bound on iterations.
+    max_correspondence_distance : float, optional
+        Pairs farther apart (metres) are rejected; default no limit (trimming alone rejects).
+    trim_fraction : float
+        Fraction in (0, 1] of the remaining pairs kept each iteration, the closest ones.
+    tolerance : float
+        Convergence when an increment moves no source point by more than this, metres.
+    normal_k : int
+        Neighbours for estimating target normals when needed.
+    workers : int
+        Threads for the nearest-neighbour queries.
+
+    Returns
+    -------
+    IcpResult
+
+    Raises
+    ------
+    InputError
+        Bad method or settings, fewer than 3 finite source or target points, or malformed arrays.
+    """
+    if method not in METHODS:
+        raise InputError(f"icp: method must be one of {METHODS}, got {method!r}")
+    if not (0 < trim_fraction <= 1):
+        raise InputError(f"icp: trim_fraction must be in (0, 1], got {trim_fraction!r}")
+    if int(max_iterations) != max_iterations or max_iterations < 1:
+        raise InputError(f"icp: max_iterations must be a positive integer, got {max_iterations!r}")
+    if max_correspondence_distance is not None and not max_correspondence_distance > 0:
+        raise InputError(f"icp: max_correspondence_distance must be > 0, got {max_correspondence_distance!r}")
+    if not tolerance >= 0:
+        raise InputError(f"icp: tolerance must be >= 0, got {tolerance!r}")
+    src_all = _as_points(source, "source")
+    tgt_all = _as_points(target, "target")
+    if target_normals is None and isinstance(target, Frame) and target.has_normals:
+        target_normals = target.normals
+    src_rows = np.flatnonzero(finite_rows(src_all))
+    tgt_ok = finite_rows(tgt_all)
+    if method == "point_to_plane":
+        if target_normals is None:
+            target_normals, _ = estimate_normals_array(tgt_all, k=normal_k, workers=workers)
+        nrm_all = np.asarray(target_normals, dtype=np.float64)
+        if nrm_all.shape != tgt_all.shape:
+            raise InputError(f"icp: target_normals must have shape {tgt_all.shape}, got {nrm_all.shape}")
+        tgt_ok &= finite_rows(nrm_all)
+    tgt_rows = np.flatnonzero(tgt_ok)
+    if len(src_rows) < 3 or len(tgt_rows) < 3:
+        raise InputError(f"icp needs at least 3 finite points in source and target (with finite normals for "
+                         f"point_to_plane); got {len(src_rows)} and {len(tgt_rows)}")
+    src = src_all[src_rows]
+    tgt = tgt_all[tgt_rows]
+    nrm = nrm_all[tgt_rows] if method == "point_to_plane" else None
+    T = np.eye(4) if T_init is None else check_transform(T_init, "T_init")
+    tree = cKDTree(tgt)
+    ub = np.inf if max_correspondence_distance is None else float(max_correspondence_distance)
+    centred = src - column_mean(src)
+    extent = float(np.sqrt(row_dot(centred, centred).max()))
+
+    def match(T):
+        p = src @ T[:3, :3].T + T[:3, 3]
+        dist, j = tree.query(p, k=1, distance_upper_bound=ub, workers=workers)
+        keep = _trim(dist, trim_fraction)
+        return p, dist, j, keep
+
+    converged = False
+    it = 0
+    for it in range(1, int(max_iterations) + 1):
+        p, dist, j, keep = match(T)
+        if len(keep) < (6 if method == "point_to_plane" else 3):
+            break
+        pk, qk = p[keep], tgt[j[keep]]
+        dT = kabsch(pk, qk) if method == "point_to_point" else _point_to_plane_step(pk, qk, nrm[j[keep]])
+        T = dT @ T
+        angle = np.linalg.norm(Rotation.from_matrix(dT[:3, :3]).as_rotvec())
+        # Largest displacement of a source point: translation plus rotation about the source's spread.
+        shift = np.linalg.norm(dT[:3, 3] + dT[:3, :3] @ pk.mean(axis=0) - pk.mean(axis=0)) + angle * 2 * extent
+        if shift <= tolerance:
+            converged = True
+            break
+    p, dist, j, keep = match(T)
+    rmse = float(np.sqrt(np.mean(dist[keep] ** 2))) if len(keep) else float("nan")
+    return IcpResult(T_target_source=T, rmse=rmse, fitness=len(keep) / len(src), inlier_count=int(len(keep)),
+                     iterations=it, converged=converged, inliers=src_rows[keep],
+                     correspondences=tgt_rows[j[keep]])

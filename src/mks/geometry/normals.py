@@ -1,0 +1,508 @@
+"""Surface normals, surface-variation curvature and the flat / non-flat point class.
+
+Every normal is the eigenvector of the smallest eigenvalue of a neighbourhood's covariance (PCA, as PCL and
+Open3D do). Neighbourhoods are the k nearest points, the points within a radius (both through a k-d tree), or,
+for organized frames, an image window summed with integral images, whose size grows with depth and shrinks at
+depth discontinuities.
+
+Curvature is the *surface variation* of Pauly et al. (2002), ``λ0 / (λ0 + λ1 + λ2)`` with ``λ0 <= λ1 <= λ2``
+the covariance eigenvalues: 0 on a plane, at most 1/3 for an isotropic blob.
+
+A point is *flat* (the CSH class of Bedkowski et al.) when its neighbours fit a plane within a tolerance: the RMS
+distance of the neighbours to their least-squares plane, ``sqrt(λ0)``, is at most ``tolerance`` metres.
+"""
+from __future__ import annotations
+
+import numpy as np
+import numba
+from scipy import ndimage
+from scipy.spatial import cKDTree
+
+from mks.errors import InputError
+from mks.frame import Frame
+from mks.geometry._rows import column_mean, finite_rows
+
+try:  # optional accelerator for k-NN queries; results are the same with scipy's cKDTree
+    import pykdtree.kdtree as _pykdtree
+except ImportError:  # pragma: no cover - depends on the environment
+    _pykdtree = None
+
+# Order of the six distinct covariance entries used throughout: xx xy xz yy yz zz.
+_PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+_CHUNK = 1 << 16
+
+
+# ------------------------------------------------------------------------------------------ eigen solver
+def eig_sym3(cov6: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Eigenvalues and smallest-eigenvalue eigenvectors of many symmetric 3x3 matrices, in closed form.
+
+    Parameters
+    ----------
+    cov6 : ndarray, shape (M, 6)
+        The entries ``xx xy xz yy yz zz`` of each matrix.
+
+    Returns
+    -------
+    evals : ndarray, shape (M, 3)
+        Eigenvalues in ascending order (clipped at 0 from below, as for a covariance).
+    evec0 : ndarray, shape (M, 3)
+        Unit eigenvector of the smallest eigenvalue; NaN where the matrix is zero or not finite.
+
+    Notes
+    -----
+    Trigonometric solution of the characteristic cubic (Smith 1961) on the matrix scaled to unit maximum entry,
+    then the eigenvector as the largest cross product of two rows of ``A - λ0 I``. This is several times faster
+    than batched ``numpy.linalg.eigh`` and agrees with it to ~1e-9 relative.
+    """
+    c = np.asarray(cov6, dtype=np.float64)
+    scale = np.abs(c).max(axis=1)
+    ok = np.isfinite(scale) & (scale > 0)
+    s = np.where(ok, scale, 1.0)[:, None]
+    a = c / s
+    xx, xy, xz, yy, yz, zz = a.T
+    q = (xx + yy + zz) / 3.0
+    p1 = xy * xy + xz * xz + yz * yz
+    dx, dy, dz = xx - q, yy - q, zz - q
+    p = np.sqrt(np.maximum((dx * dx + dy * dy + dz * dz + 2.0 * p1) / 6.0, 0.0))
+    pz = p > 1e-300
+    inv = np.where(pz, 1.0 / np.where(pz, p, 1.0), 0.0)
+    # det((A - qI) / p) / 2
+    r = 0.5 * inv ** 3 * (dx * (dy * dz - yz * yz) - xy * (xy * dz - yz * xz) + xz * (xy * yz - dy * xz))
+    phi = np.arccos(np.clip(r, -1.0, 1.0)) / 3.0
+    l2 = q + 2.0 * p * np.cos(phi)
+    l0 = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
+    l1 = 3.0 * q - l2 - l0
+    # Rows of A - l0 I; the null vector is the best-conditioned cross product of two rows.
+    r0 = np.stack([xx - l0, xy, xz], axis=1)
+    r1 = np.stack([xy, yy - l0, yz], axis=1)
+    r2 = np.stack([xz, yz, zz - l0], axis=1)
+    cands = np.stack([np.cross(r0, r1), np.cross(r0, r2), np.cross(r1, r2)], axis=1)
+    n2 = np.einsum("mki,mki->mk", cands, cands)
+    best = n2.argmax(axis=1)
+    rows = np.arange(len(best))
+    v = cands[rows, best]
+    nv = np.sqrt(n2[rows, best])
+    good = ok & (nv > 1e-30)
+    # Isotropic matrices (p == 0): every direction is an eigenvector; choose z, deterministic.
+    iso = ok & ~pz
+    with np.errstate(invalid="ignore", divide="ignore"):
+        v = v / nv[:, None]
+    v[iso] = (0.0, 0.0, 1.0)
+    v[~(good | iso)] = np.nan
+    # The cubic's roots lose precision (~sqrt(eps) * λ2) near repeated roots; the Rayleigh quotient of the
+    # eigenvector is accurate to second order, which matters for λ0 (curvature, plane RMS) on flat patches.
+    av = np.stack([xx * v[:, 0] + xy * v[:, 1] + xz * v[:, 2], xy * v[:, 0] + yy * v[:, 1] + yz * v[:, 2],
+                   xz * v[:, 0] + yz * v[:, 1] + zz * v[:, 2]], axis=1)
+    ray = np.einsum("ij,ij->i", v, av)
+    fix = good | iso
+    l0 = np.where(fix, np.minimum(ray, l1), l0)
+    l1 = np.where(fix, 3.0 * q - l2 - l0, l1)
+    evals = np.maximum(np.stack([l0, l1, l2], axis=1), 0.0) * s
+    evals[~ok] = np.nan
+    return evals, v
+
+
+# --------------------------------------------------------------------------------------- neighbourhoods
+def _products(p: np.ndarray) -> np.ndarray:
+    return np.stack([p[:, i] * p[:, j] for i, j in _PAIRS], axis=1)
+
+
+def _moments_to_cov(count: np.ndarray, s1: np.ndarray, s2: np.ndarray) -> np.ndarray:
+    """Covariance entries (M, 6) from counts (M,), sums (M, 3) and sums of products (M, 6); NaN where count < 3."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = s1 / count[:, None]
+        cov = s2 / count[:, None] - _products(mean)
+    cov[count < 3] = np.nan
+    return cov
+
+
+@numba.njit(cache=True)
+def _gather_cov(pts, idx, n_valid):  # pragma: no cover - compiled
+    """Covariance entries of the rows ``pts[idx[i]]`` (entries >= n_valid are absent), without temporaries."""
+    m, k = idx.shape
+    out = np.empty((m, 6))
+    for i in range(m):
+        c = 0
+        sx = sy = sz = 0.0
+        sxx = sxy = sxz = syy = syz = szz = 0.0
+        for t in range(k):
+            j = idx[i, t]
+            if j >= n_valid:
+                continue
+            x, y, z = pts[j, 0], pts[j, 1], pts[j, 2]
+            c += 1
+            sx += x
+            sy += y
+            sz += z
+            sxx += x * x
+            sxy += x * y
+            sxz += x * z
+            syy += y * y
+            syz += y * z
+            szz += z * z
+        if c < 3:
+            for e in range(6):
+                out[i, e] = np.nan
+            continue
+        mx, my, mz = sx / c, sy / c, sz / c
+        out[i, 0] = sxx / c - mx * mx
+        out[i, 1] = sxy / c - mx * my
+        out[i, 2] = sxz / c - mx * mz
+        out[i, 3] = syy / c - my * my
+        out[i, 4] = syz / c - my * mz
+        out[i, 5] = szz / c - mz * mz
+    return out
+
+
+def _knn_index(pts: np.ndarray):
+    """A k-NN tree over ``pts``: pykdtree when installed (faster k-NN queries), else scipy's cKDTree."""
+    if _pykdtree is not None:
+        return _pykdtree.KDTree(pts)
+    return cKDTree(pts)
+
+
+def knn_query(tree, queries: np.ndarray, k: int, *, upper_bound: float = np.inf,
+              workers: int = -1) -> np.ndarray:
+    """Indices (M, k) of the k nearest points of a :func:`_knn_index` tree; ``n`` marks a missing neighbour."""
+    if _pykdtree is not None and isinstance(tree, _pykdtree.KDTree):
+        _, idx = tree.query(queries, k=k, distance_upper_bound=None if np.isinf(upper_bound) else upper_bound)
+    else:
+        _, idx = tree.query(queries, k=k, distance_upper_bound=upper_bound, workers=workers)
+    idx = np.asarray(idx, dtype=np.int64)
+    return idx[:, None] if idx.ndim == 1 else idx
+
+
+def _knn_cov(pts: np.ndarray, k: int, radius: float | None, workers: int) -> np.ndarray:
+    """Covariance of each point's k nearest neighbours (itself included), optionally limited to a radius."""
+    n = len(pts)
+    out = np.empty((n, 6))
+    tree = _knn_index(pts)
+    # Query in a spatially coherent order (a k-d tree's leaf order): neighbouring queries then share tree
+    # paths and cache lines, which makes the queries of scrambled clouds several times faster.
+    queries = np.arange(n)
+    if n > _CHUNK:
+        queries = cKDTree(pts, balanced_tree=False, compact_nodes=False, leafsize=32).indices
+    ub = np.inf if radius is None else float(radius)
+    for lo in range(0, n, _CHUNK):
+        q = queries[lo:lo + _CHUNK]
+        idx = knn_query(tree, pts[q], k, upper_bound=ub, workers=workers)
+        out[q] = _gather_cov(pts, idx, n)
+    return out
+
+
+def _radius_cov(pts: np.ndarray, tree: cKDTree, radius: float) -> np.ndarray:
+    """Covariance of all points within ``radius`` of each point (itself included)."""
+    pairs = tree.sparse_distance_matrix(tree, radius, output_type="ndarray")
+    # The "ndarray" output lists every pair within the radius, each point with itself included.
+    i, j = pairs["i"], pairs["j"]
+    n = len(pts)
+    cnt = np.bincount(i, minlength=n).astype(np.float64)
+    s1 = np.stack([np.bincount(i, weights=pts[j, c], minlength=n) for c in range(3)], axis=1)
+    prod = _products(pts)
+    s2 = np.stack([np.bincount(i, weights=prod[j, c], minlength=n) for c in range(6)], axis=1)
+    return _moments_to_cov(cnt, s1, s2)
+
+
+def _check_points(points) -> np.ndarray:
+    pts = np.asarray(points)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise InputError(f"points must have shape (N, 3), got {pts.shape}")
+    if pts.dtype.kind not in "fiu":
+        raise InputError(f"points must be numeric, got dtype {pts.dtype}")
+    return pts.astype(np.float64, copy=False)
+
+
+def neighbourhood_covariances(points: np.ndarray, *, k: int = 16, radius: float | None = None,
+                              max_nn: int | None = None, workers: int = -1) -> np.ndarray:
+    """Covariance of each point's neighbourhood, shape (N, 6) (entries ``xx xy xz yy yz zz``, m²).
+
+    Parameters
+    ----------
+    points : array_like, shape (N, 3)
+        Locations in metres; rows with NaN get NaN and are nobody's neighbour.
+    k : int
+        Number of nearest neighbours (the point itself included) when ``radius`` is None.
+    radius : float, optional
+        Use all neighbours within this distance (metres) instead; with ``max_nn``, at most the ``max_nn`` nearest.
+    max_nn : int, optional
+        Cap on the neighbours of a radius search (like Open3D's hybrid search).
+    workers : int
+        Threads for the k-d tree queries (-1: all cores).
+
+    Returns
+    -------
+    ndarray, shape (N, 6)
+        NaN rows for non-finite points and for neighbourhoods of fewer than 3 points.
+    """
+    pts = _check_points(points)
+    if radius is None:
+        if int(k) != k or k < 3:
+            raise InputError(f"k must be an integer >= 3, got {k!r}")
+    elif not (np.isfinite(radius) and radius > 0):
+        raise InputError(f"radius must be a positive distance in metres, got {radius!r}")
+    if max_nn is not None and (int(max_nn) != max_nn or max_nn < 3):
+        raise InputError(f"max_nn must be an integer >= 3, got {max_nn!r}")
+    finite = finite_rows(pts)
+    out = np.full((len(pts), 6), np.nan)
+    m = int(finite.sum())
+    if m == 0:
+        return out
+    fp = pts[finite]
+    fp = fp - column_mean(fp)  # centre so that sums of products keep their precision
+    if radius is None:
+        cov = _knn_cov(fp, min(int(k), m), None, workers)
+    elif max_nn is not None:
+        cov = _knn_cov(fp, min(int(max_nn), m), radius, workers)
+    else:
+        cov = _radius_cov(fp, cKDTree(fp), float(radius))
+    out[finite] = cov
+    return out
+
+
+def _orient(normals: np.ndarray, points: np.ndarray, viewpoint) -> np.ndarray:
+    vp = np.asarray(viewpoint, dtype=np.float64)
+    if vp.shape != (3,) or not np.isfinite(vp).all():
+        raise InputError(f"viewpoint must be 3 finite numbers, got {viewpoint!r}")
+    flip = np.einsum("ij,ij->i", normals, vp - points) < 0
+    normals[flip] *= -1.0
+    return normals
+
+
+def _curvature(evals: np.ndarray) -> np.ndarray:
+    tot = evals.sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        curv = evals[:, 0] / tot
+    curv[tot == 0] = 0.0
+    return curv
+
+
+def estimate_normals_array(points: np.ndarray, *, k: int = 16, radius: float | None = None,
+                           max_nn: int | None = None, viewpoint=(0.0, 0.0, 0.0), workers: int = -1,
+                           return_eigenvalues: bool = False):
+    """PCA normals and surface-variation curvature of an unorganized cloud.
+
+    Parameters
+    ----------
+    points : array_like, shape (N, 3)
+        Locations in metres. NaN rows give NaN normals and curvature.
+    k : int
+        Neighbours per point, the point included (used when ``radius`` is None).
+    radius : float, optional
+        Neighbourhood radius in metres instead of k nearest; ``max_nn`` caps it.
+    max_nn : int, optional
+        At most this many nearest neighbours within ``radius``.
+    viewpoint : array_like, shape (3,)
+        Normals are flipped to point toward this position (the sensor), same frame as ``points``.
+    workers : int
+        Threads for the k-d tree (-1: all cores).
+    return_eigenvalues : bool
+        Also return the covariance eigenvalues (N, 3), ascending, in m².
+
+    Returns
+    -------
+    normals : ndarray, shape (N, 3), float64
+        Unit normals; NaN where a neighbourhood has fewer than 3 points or is degenerate.
+    curvature : ndarray, shape (N,), float64
+        ``λ0 / (λ0 + λ1 + λ2)`` in [0, 1/3].
+    evals : ndarray, shape (N, 3)
+        Only with ``return_eigenvalues``.
+    """
+    pts = _check_points(points)
+    cov = neighbourhood_covariances(pts, k=k, radius=radius, max_nn=max_nn, workers=workers)
+    evals, normals = eig_sym3(cov)
+    normals = _orient(normals, pts, viewpoint)
+    curv = _curvature(evals)
+    if return_eigenvalues:
+        return normals, curv, evals
+    return normals, curv
+
+
+# -------------------------------------------------------------------------------------- organized frames
+def _box_sums(integral: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Sums over the window of half-size ``r`` (H, W) around every pixel, from a zero-padded integral image."""
+    h, w = r.shape
+    ii, jj = np.indices((h, w))
+    i0 = np.clip(ii - r, 0, h).ravel()
+    i1 = np.clip(ii + r + 1, 0, h).ravel()
+    j0 = np.clip(jj - r, 0, w).ravel()
+    j1 = np.clip(jj + r + 1, 0, w).ravel()
+    return integral[i1, j1] - integral[i0, j1] - integral[i1, j0] + integral[i0, j0]
+
+
+def organized_window_sizes(z: np.ndarray, *, window: int = 4, reference_depth: float = 1.0,
+                           max_window: int = 12, depth_dependent: bool = True,
+                           max_depth_change: float = 0.02) -> np.ndarray:
+    """Half-size in pixels of each pixel's normal-estimation window, shape (H, W), int.
+
+    The window is ``window`` pixels at ``reference_depth`` metres and grows in proportion to depth (range noise
+    grows with depth), at most ``max_window``; it never reaches past a depth discontinuity (neighbouring depths
+    differing by more than ``max_depth_change`` times the depth), except that it is at least 1.
+    """
+    valid = np.isfinite(z)
+    zz = np.where(valid, z, 0.0)
+    if depth_dependent:
+        r = np.rint(window * np.maximum(zz, 0.0) / reference_depth)
+    else:
+        r = np.full(z.shape, float(window))
+    r = np.clip(r, 1, max_window)
+    # Depth discontinuities: pixels whose right or lower neighbour's depth jumps by more than the threshold.
+    edge = np.zeros(z.shape, dtype=bool)
+    with np.errstate(invalid="ignore"):
+        dzx = np.abs(np.diff(z, axis=1)) > max_depth_change * np.fmin(z[:, 1:], z[:, :-1])
+        dzy = np.abs(np.diff(z, axis=0)) > max_depth_change * np.fmin(z[1:], z[:-1])
+    edge[:, 1:] |= dzx
+    edge[:, :-1] |= dzx
+    edge[1:] |= dzy
+    edge[:-1] |= dzy
+    if edge.any():
+        dist = ndimage.distance_transform_cdt(~edge, metric="chessboard")
+        r = np.minimum(r, np.maximum(dist, 1))
+    return r.astype(np.int64)
+
+
+def organized_covariances(xyz_image: np.ndarray, *, window: int = 4, reference_depth: float = 1.0,
+                          max_window: int = 12, depth_dependent: bool = True, max_depth_change: float = 0.02,
+                          min_valid: float = 0.25) -> np.ndarray:
+    """Covariance of each pixel's image window through integral images, shape (H*W, 6).
+
+    Parameters
+    ----------
+    xyz_image : ndarray, shape (H, W, 3)
+        Organized locations in metres; NaN = no return. Depth is the z coordinate (sensor frame).
+    window, reference_depth, max_window, depth_dependent, max_depth_change
+        See :func:`organized_window_sizes`.
+    min_valid : float
+        Fraction of a window's pixels that must be valid (and at least 3); otherwise NaN.
+    """
+    img = np.asarray(xyz_image, dtype=np.float64)
+    if img.ndim != 3 or img.shape[2] != 3:
+        raise InputError(f"organized locations must have shape (H, W, 3), got {img.shape}")
+    h, w, _ = img.shape
+    valid = np.isfinite(img).all(axis=2)
+    if not valid.any():
+        return np.full((h * w, 6), np.nan)
+    centre = column_mean(img[valid])
+    p = np.where(valid[..., None], img - centre, 0.0).reshape(-1, 3)
+    chans = np.concatenate([valid.reshape(-1, 1).astype(np.float64), p, _products(p)], axis=1)
+    integral = np.zeros((h + 1, w + 1, 10))
+    integral[1:, 1:] = chans.reshape(h, w, 10).cumsum(axis=0).cumsum(axis=1)
+    r = organized_window_sizes(np.where(valid, img[..., 2], np.nan), window=window,
+                               reference_depth=reference_depth, max_window=max_window,
+                               depth_dependent=depth_dependent, max_depth_change=max_depth_change)
+    sums = _box_sums(integral, r)
+    cnt = sums[:, 0]
+    cov = _moments_to_cov(cnt, sums[:, 1:4], sums[:, 4:])
+    area = (2 * r.ravel() + 1) ** 2
+    cov[(cnt < np.maximum(3, min_valid * area)) | ~valid.ravel()] = np.nan
+    return cov
+
+
+# ------------------------------------------------------------------------------------------- frame API
+def _frame_covariances(frame: Frame, k, radius, max_nn, organized_kw) -> tuple[np.ndarray, np.ndarray]:
+    pts = np.asarray(frame.xyz, dtype=np.float64)
+    if k is None and radius is None and frame.is_organized:
+        # Image windows are laid out in the sensor's image: depth is z in the sensor frame.
+        T_sensor_frame = np.linalg.inv(frame.T_frame_sensor)
+        ps = pts @ T_sensor_frame[:3, :3].T + T_sensor_frame[:3, 3]
+        cov_s = organized_covariances(ps.reshape(frame.shape + (3,)), **organized_kw)
+        # Rotate the covariance back into the frame: C_f = R C_s R^T.
+        R = frame.T_frame_sensor[:3, :3]
+        full = cov_s[:, [0, 1, 2, 1, 3, 4, 2, 4, 5]].reshape(-1, 3, 3)
+        full = np.einsum("ij,njk,lk->nil", R, full, R)
+        cov = full.reshape(-1, 9)[:, [0, 1, 2, 4, 5, 8]]
+        return pts, cov
+    if organized_kw:
+        raise InputError(f"options {sorted(organized_kw)} apply only to organized frames without k or radius")
+    return pts, neighbourhood_covariances(pts, k=16 if k is None else k, radius=radius, max_nn=max_nn)
+
+
+def estimate_normals(frame: Frame, *, k: int | None = None, radius: float | None = None,
+                     max_nn: int | None = None, viewpoint=None, **organized_kw) -> Frame:
+    """A frame with ``normal_x normal_y normal_z curvature`` added (float32), layout kept.
+
+    Parameters
+    ----------
+    frame : Frame
+        Needs ``x y z``.
+    k : int, optional
+        k nearest neighbours (default 16 for unorganized frames).
+    radius : float, optional
+        Neighbourhood radius in metres instead of k; ``max_nn`` caps it.
+    max_nn : int, optional
+        At most this many neighbours within ``radius``.
+    viewpoint : array_like, shape (3,), optional
+        Normals point toward it; default the frame's sensor origin (``frame.sensor_origin``).
+    **organized_kw
+        For an organized frame with neither ``k`` nor ``radius``: integral-image windows over the image with
+        ``window``, ``reference_depth``, ``max_window``, ``depth_dependent``, ``max_depth_change``, ``min_valid``
+        (see :func:`organized_covariances`).
+
+    Returns
+    -------
+    Frame
+        Same rows and organized shape; NaN normal and curvature where the neighbourhood was too small.
+    """
+    if not isinstance(frame, Frame):
+        raise InputError(f"estimate_normals needs a Frame, got {type(frame).__name__}; "
+                         "use estimate_normals_array for arrays")
+    if frame.n == 0:
+        raise InputError("estimate_normals: the frame is empty")
+    if not frame.finite_mask().any():
+        raise InputError(f"estimate_normals: all {frame.n} points are NaN or inf")
+    pts, cov = _frame_covariances(frame, k, radius, max_nn, organized_kw)
+    evals, normals = eig_sym3(cov)
+    normals = _orient(normals, pts, frame.sensor_origin if viewpoint is None else viewpoint)
+    curv = _curvature(evals)
+    nrm = normals.astype(np.float32)
+    return frame.with_fields({"normal_x": nrm[:, 0], "normal_y": nrm[:, 1], "normal_z": nrm[:, 2],
+                              "curvature": np.minimum(curv, 1.0).astype(np.float32)})
+
+
+def _any_evals(points_or_frame, k, radius, max_nn, organized_kw) -> np.ndarray:
+    if isinstance(points_or_frame, Frame):
+        _, cov = _frame_covariances(points_or_frame, k, radius, max_nn, organized_kw)
+    else:
+        if organized_kw:
+            raise InputError(f"options {sorted(organized_kw)} apply only to organized frames")
+        cov = neighbourhood_covariances(points_or_frame, k=16 if k is None else k, radius=radius, max_nn=max_nn)
+    return eig_sym3(cov)[0]
+
+
+def plane_rms(points_or_frame, *, k: int | None = None, radius: float | None = None,
+              max_nn: int | None = None, **organized_kw) -> np.ndarray:
+    """RMS distance (metres) of each point's neighbours to their least-squares plane, ``sqrt(λ0)``, shape (N,).
+
+    Neighbourhoods as in :func:`estimate_normals` (``k`` defaults to 16 for unorganized input); NaN where a
+    neighbourhood is too small.
+    """
+    return np.sqrt(_any_evals(points_or_frame, k, radius, max_nn, organized_kw)[:, 0])
+
+
+def flat_mask(points_or_frame, *, k: int | None = 30, radius: float | None = None, max_nn: int | None = None,
+              tolerance: float = 0.002, max_curvature: float | None = None, **organized_kw) -> np.ndarray:
+    """The flat / non-flat point class of the Complex Shape Histogram, shape (N,), bool.
+
+    A point is flat when the RMS distance of its neighbours to their least-squares plane (``sqrt(λ0)``, see
+    :func:`plane_rms`) is at most ``tolerance`` metres and, if ``max_curvature`` is given, its surface variation
+    is at most that too. Points with NaN locations or too few neighbours are not flat.
+
+    Parameters
+    ----------
+    points_or_frame : Frame or array_like, shape (N, 3)
+    k, radius, max_nn
+        Neighbourhood as in :func:`estimate_normals_array`; pass ``k=None`` with an organized frame for image
+        windows (``**organized_kw``).
+    tolerance : float
+        Largest RMS plane distance of a flat neighbourhood, metres. The default (2 mm) sits above the range
+        noise of a Kinect-class sensor at 1 m.
+    max_curvature : float, optional
+        Also require ``λ0 / (λ0 + λ1 + λ2) <= max_curvature`` (scale-free).
+    """
+    if not (np.isfinite(tolerance) and tolerance >= 0):
+        raise InputError(f"tolerance must be a distance >= 0 in metres, got {tolerance!r}")
+    evals = _any_evals(points_or_frame, k, radius, max_nn, organized_kw)
+    with np.errstate(invalid="ignore"):
+        flat = np.sqrt(evals[:, 0]) <= tolerance
+        if max_curvature is not None:
+            flat &= _curvature(evals) <= max_curvature
+    return flat

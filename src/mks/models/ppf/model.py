@@ -1,0 +1,260 @@
+"""The trained PPF model: subsampled oriented points, the pair table, and save/load as NPZ (no pickle)."""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from mks.errors import ConfigError, FormatError, InputError
+from mks.models.ppf.cloud import OrientedCloud, prepare_cloud
+from mks.models.ppf.sampling import model_diameter
+from mks.models.ppf.table import PairTable, build_pair_table
+from mks.models.ppf.verify import view_coverage
+
+FORMAT = "mks-ppf-model"
+VERSION = 1
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelSettings:
+    """How a model is sampled and hashed (stored with the model; the scene is sampled the same way).
+
+    Parameters
+    ----------
+    sampling_step : float
+        PPF sampling step and distance bin, relative to the model diameter (Drost's tau_d).
+    angle_bins : int
+        Bins over [0, pi] for each feature angle.
+    min_normal_angle_deg : float
+        Pairs with normals closer than this are neither stored nor voted (flat patches).
+    normal_cluster_deg : float
+        Within a voxel, normals farther apart than this keep separate points (edges keep both faces).
+    dense_fraction : float
+        Voxel edge of the dense level (ICP and verification), relative to the sampling step.
+    normal_radius : float
+        PCA radius for estimated normals, relative to the sampling step.
+    mesh_samples_per_voxel : float
+        Surface samples drawn from a mesh per dense voxel area.
+    """
+
+    sampling_step: float = 0.05
+    angle_bins: int = 30
+    min_normal_angle_deg: float = 25.0
+    normal_cluster_deg: float = 30.0
+    dense_fraction: float = 0.5
+    normal_radius: float = 1.0
+    mesh_samples_per_voxel: float = 4.0
+
+    def __post_init__(self):
+        if not 0 < self.sampling_step <= 0.5:
+            raise ConfigError(f"sampling_step must be in (0, 0.5], got {self.sampling_step}")
+        if int(self.angle_bins) != self.angle_bins or not 4 <= self.angle_bins <= 180:
+            raise ConfigError(f"angle_bins must be an integer in [4, 180], got {self.angle_bins}")
+        if not 0 <= self.min_normal_angle_deg < 90:
+            raise ConfigError(f"min_normal_angle_deg must be in [0, 90), got {self.min_normal_angle_deg}")
+        if not 0 < self.normal_cluster_deg <= 180:
+            raise ConfigError(f"normal_cluster_deg must be in (0, 180], got {self.normal_cluster_deg}")
+        if not 0 < self.dense_fraction <= 1:
+            raise ConfigError(f"dense_fraction must be in (0, 1], got {self.dense_fraction}")
+        if not self.normal_radius > 0:
+            raise ConfigError(f"normal_radius must be positive, got {self.normal_radius}")
+        if not self.mesh_samples_per_voxel > 0:
+            raise ConfigError(f"mesh_samples_per_voxel must be positive, got {self.mesh_samples_per_voxel}")
+
+
+@dataclasses.dataclass(frozen=True)
+class PPFModel:
+    """A trained model.
+
+    Attributes
+    ----------
+    points, normals : ndarray, shape (M, 3)
+        PPF-level model points (metres, model frame) and unit normals; the table indexes these.
+    dense_points, dense_normals : ndarray, shape (D, 3)
+        Dense level, for ICP and verification.
+    diameter : float
+        Largest distance between two model points, metres.
+    coverage : float
+        Largest fraction of the dense model visible from one viewpoint (:func:`view_coverage`).
+    table : PairTable
+        Quantized features -> model pairs.
+    settings : ModelSettings
+    """
+
+    points: np.ndarray
+    normals: np.ndarray
+    dense_points: np.ndarray
+    dense_normals: np.ndarray
+    diameter: float
+    coverage: float
+    table: PairTable
+    settings: ModelSettings
+
+    @property
+    def step(self) -> float:
+        """Sampling step and distance bin, metres."""
+        return self.settings.sampling_step * self.diameter
+
+    @property
+    def centroid(self) -> np.ndarray:
+        return self.dense_points.mean(axis=0)
+
+    # ------------------------------------------------------------------------------------------ training
+    @classmethod
+    def from_cloud(cls, cloud: OrientedCloud, diameter: float, settings: ModelSettings) -> "PPFModel":
+        """Hash an already prepared cloud."""
+        step = settings.sampling_step * diameter
+        table = build_pair_table(cloud.points, cloud.normals, distance_step=step,
+                                 distance_bins=int(np.floor(1.0 / settings.sampling_step)) + 1,
+                                 angle_bins=settings.angle_bins,
+                                 min_normal_angle=np.radians(settings.min_normal_angle_deg))
+        coverage = view_coverage(cloud.dense_points, cloud.dense_normals, step)
+        return cls(cloud.points, cloud.normals, cloud.dense_points, cloud.dense_normals, float(diameter), coverage,
+                   table, settings)
+
+    @classmethod
+    def from_points(cls, points: np.ndarray, normals: np.ndarray | None = None, *,
+                    settings: ModelSettings | None = None, viewpoint: np.ndarray | None = None,
+                    orient: bool = True) -> "PPFModel":
+        """Train from a cloud (N, 3) with optional normals (N, 3); normals are estimated when missing."""
+        settings = settings or ModelSettings()
+        p = np.asarray(points, dtype=np.float64)
+        if p.ndim != 2 or p.shape[1] != 3:
+            raise InputError(f"model points must have shape (N, 3), got {p.shape}")
+        finite = p[np.isfinite(p).all(axis=1)]
+        if len(finite) < 10:
+            raise InputError(f"a model needs at least 10 finite points, got {len(finite)}")
+        diameter = model_diameter(finite)
+        if not diameter > 0:
+            raise InputError("the model points all coincide: its diameter is 0")
+        step = settings.sampling_step * diameter
+        cloud = prepare_cloud(p, normals, step=step, dense_fraction=settings.dense_fraction,
+                              normal_radius=settings.normal_radius * step,
+                              normal_cluster_deg=settings.normal_cluster_deg, viewpoint=viewpoint, orient=orient)
+        return cls.from_cloud(cloud, diameter, settings)
+
+    @classmethod
+    def from_mesh(cls, mesh, *, settings: ModelSettings | None = None, seed: int = 0) -> "PPFModel":
+        """Train from a triangle mesh (``trimesh.Trimesh``), sampled by area with face normals."""
+        settings = settings or ModelSettings()
+        vertices = np.asarray(getattr(mesh, "vertices", np.zeros((0, 3))), dtype=np.float64)
+        if len(vertices) < 3 or len(getattr(mesh, "faces", ())) == 0:
+            raise InputError("the model mesh has no triangles")
+        diameter = model_diameter(vertices)
+        step = settings.sampling_step * diameter
+        dense = step * settings.dense_fraction
+        n = int(np.clip(settings.mesh_samples_per_voxel * float(mesh.area) / dense ** 2, 2000, 500_000))
+        points, normals = _sample_mesh(mesh, n, seed)
+        cloud = prepare_cloud(points, normals, step=step, dense_fraction=settings.dense_fraction,
+                              normal_radius=settings.normal_radius * step,
+                              normal_cluster_deg=settings.normal_cluster_deg, viewpoint=None, orient=False)
+        return cls.from_cloud(cloud, diameter, settings)
+
+    def scaled(self, factor: float) -> "PPFModel":
+        """The same model in other units (``factor`` 0.001 turns millimetres into metres)."""
+        if not factor > 0:
+            raise ConfigError(f"model scale must be positive, got {factor}")
+        return dataclasses.replace(self, points=self.points * factor, dense_points=self.dense_points * factor,
+                                   diameter=self.diameter * factor,
+                                   table=self.table.with_distance_step(self.table.distance_step * factor))
+
+    # ------------------------------------------------------------------------------------------ files
+    def save(self, path: str | os.PathLike) -> None:
+        """Write the model as an uncompressed NPZ of plain arrays and a JSON header."""
+        header = {"format": FORMAT, "version": VERSION, "diameter": self.diameter, "coverage": self.coverage,
+                  "settings": dataclasses.asdict(self.settings),
+                  "distance_step": self.table.distance_step, "distance_bins": self.table.distance_bins}
+        with open(path, "wb") as fh:
+            np.savez(fh, header=np.array(json.dumps(header)), points=self.points, normals=self.normals,
+                     dense_points=self.dense_points, dense_normals=self.dense_normals,
+                     table_keys=self.table.keys, table_offsets=self.table.offsets,
+                     table_reference=self.table.reference, table_phi=self.table.phi)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "PPFModel":
+        """Read a model written by :meth:`save`; a file that is not one raises :class:`FormatError`."""
+        path = Path(path)
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                arrays = {k: z[k] for k in z.files}
+        except (zipfile.BadZipFile, ValueError, EOFError) as exc:
+            raise FormatError(path, f"not a saved PPF model ({exc})") from None
+        try:
+            header = json.loads(str(arrays.pop("header")))
+        except (KeyError, json.JSONDecodeError):
+            raise FormatError(path, "not a saved PPF model: no valid header") from None
+        if header.get("format") != FORMAT:
+            raise FormatError(path, f"not a saved PPF model (format {header.get('format')!r})")
+        if header.get("version") != VERSION:
+            raise FormatError(path, f"PPF model version {header.get('version')} is not supported (need {VERSION})")
+        need = ["points", "normals", "dense_points", "dense_normals", "table_keys", "table_offsets",
+                "table_reference", "table_phi"]
+        missing = [k for k in need if k not in arrays]
+        if missing:
+            raise FormatError(path, f"PPF model lacks array(s) {missing}")
+        try:
+            settings = ModelSettings(**header["settings"])
+            table = PairTable(arrays["table_keys"], arrays["table_offsets"], arrays["table_reference"],
+                              arrays["table_phi"], float(header["distance_step"]), int(header["distance_bins"]),
+                              settings.angle_bins)
+        except (KeyError, TypeError, InputError, ConfigError) as exc:
+            raise FormatError(path, f"PPF model header or table is invalid: {exc}") from None
+        pts = arrays["points"]
+        if pts.ndim != 2 or pts.shape[1] != 3 or arrays["normals"].shape != pts.shape:
+            raise FormatError(path, "PPF model points and normals must have the same shape (M, 3)")
+        if len(table.reference) and int(table.reference.max()) >= len(pts):
+            raise FormatError(path, "PPF model table refers to points that are not stored")
+        return cls(pts.astype(np.float64), arrays["normals"].astype(np.float64),
+                   arrays["dense_points"].astype(np.float64), arrays["dense_normals"].astype(np.float64),
+                   float(header["diameter"]), float(header.get("coverage", 1.0)), table, settings)
+
+
+def _sample_mesh(mesh, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    try:
+        from mks.io import sample_mesh
+    except ImportError:
+        sample_mesh = None
+    if sample_mesh is not None:
+        frame = sample_mesh(mesh, n, seed=seed)
+        return np.asarray(frame.xyz, dtype=np.float64), np.asarray(frame.normals, dtype=np.float64)
+    import trimesh
+
+    points, faces = trimesh.sample.sample_surface(mesh, n, seed=seed)
+    return np.asarray(points, dtype=np.float64), np.asarray(mesh.face_normals[faces], dtype=np.float64)
+
+
+
+def is_saved_model(path: str | os.PathLike) -> bool:
+    """True if ``path`` is an NPZ written by :meth:`PPFModel.save` (checked by its header, not its name)."""
+    p = Path(path)
+    if not p.is_file() or p.suffix.lower() != ".npz":
+        return False
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            if "header" not in z.files:
+                return False
+            return json.loads(str(z["header"])).get("format") == FORMAT
+    except (zipfile.BadZipFile, ValueError, EOFError, OSError, json.JSONDecodeError, AttributeError):
+        return False
+
+
+def read_model_source(path: str | os.PathLike):
+    """What a model file holds: a :class:`PPFModel` (saved model), a ``trimesh.Trimesh`` (a mesh file with
+    triangles) or a :class:`~mks.frame.Frame` (a point cloud, PLY without faces included)."""
+    from mks.io import read
+    from mks.io.mesh import MESH_EXTENSIONS, read_mesh
+
+    p = Path(path)
+    if is_saved_model(p):
+        return PPFModel.load(p)
+    if p.suffix.lower() in MESH_EXTENSIONS:
+        try:
+            return read_mesh(p)
+        except FormatError:
+            if p.suffix.lower() != ".ply":
+                raise
+    return read(p)

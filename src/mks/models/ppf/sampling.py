@@ -1,0 +1,111 @@
+"""Subsampling for point pair features: voxel centroids that keep distinct normals apart, and the model diameter.
+
+Drost et al. subsample model and scene so that points are about ``tau_d * diameter`` apart. A plain voxel grid
+averages the two faces meeting at an edge into one point with a meaningless normal; following Vidal et al. (2018),
+the points of one voxel are clustered by normal direction first and each cluster keeps its own averaged point.
+"""
+from __future__ import annotations
+
+import numba
+import numpy as np
+from scipy.spatial import ConvexHull, QhullError
+from scipy.spatial.distance import pdist
+
+from mks.errors import InputError
+
+
+def model_diameter(points: np.ndarray) -> float:
+    """Largest distance between two points, metres (exact: the maximum over the convex hull's vertices)."""
+    p = np.asarray(points, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3 or len(p) < 2:
+        raise InputError(f"the diameter needs at least 2 points of shape (N, 3), got {p.shape}")
+    try:
+        cand = p[ConvexHull(p).vertices]
+    except (QhullError, ValueError):  # flat or degenerate: fall back to the extreme points along each axis pair
+        cand = p[np.unique(np.concatenate([np.argmin(p @ v, axis=0) for v in (np.eye(3), -np.eye(3))]))]
+        cand = np.concatenate([cand, p[:: max(1, len(p) // 2000)]])
+    return float(pdist(cand).max()) if len(cand) > 1 else 0.0
+
+
+def voxel_subsample(points: np.ndarray, normals: np.ndarray | None, step: float, *,
+                    normal_angle_deg: float = 30.0) -> tuple[np.ndarray, np.ndarray | None]:
+    """Voxel-grid subsampling that keeps one averaged point per voxel and normal cluster.
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3)
+        Finite points, metres.
+    normals : ndarray, shape (N, 3) or None
+        Unit normals; without them each voxel gives its centroid.
+    step : float
+        Voxel edge, metres.
+    normal_angle_deg : float
+        Points of one voxel whose normals differ from a cluster's first normal by more than this start a new
+        cluster (180 disables the clustering).
+
+    Returns
+    -------
+    points : ndarray, shape (M, 3)
+        Cluster centroids, in voxel order.
+    normals : ndarray, shape (M, 3) or None
+        Normalized mean normal of each cluster.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise InputError(f"points must have shape (N, 3), got {p.shape}")
+    if not step > 0:
+        raise InputError(f"voxel step must be positive, got {step}")
+    if len(p) == 0:
+        return p.copy(), (None if normals is None else np.zeros((0, 3)))
+    cell = np.floor((p - p.min(axis=0)) / step).astype(np.int64)
+    dims = cell.max(axis=0) + 1
+    key = (cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2]
+    order = np.argsort(key, kind="stable")
+    skey = key[order]
+    starts = np.flatnonzero(np.r_[True, skey[1:] != skey[:-1]])
+    if normals is None:
+        counts = np.diff(np.r_[starts, len(p)])
+        return np.add.reduceat(p[order], starts, axis=0) / counts[:, None], None
+    n = np.asarray(normals, dtype=np.float64)
+    if n.shape != p.shape:
+        raise InputError(f"normals must have shape {p.shape}, got {n.shape}")
+    cos_thr = float(np.cos(np.radians(min(max(normal_angle_deg, 0.0), 180.0))))
+    if normal_angle_deg >= 180.0:
+        cos_thr = -2.0
+    out_p, out_n = _normal_clusters(p[order], n[order], np.r_[starts, len(p)].astype(np.int64), cos_thr)
+    return out_p, out_n
+
+
+@numba.njit(cache=True)
+def _normal_clusters(p, n, bounds, cos_thr):
+    m = len(p)
+    sums = np.zeros((m, 3))
+    nsum = np.zeros((m, 3))
+    seed = np.zeros((m, 3))
+    count = np.zeros(m)
+    k = 0
+    for g in range(len(bounds) - 1):
+        first = k
+        for i in range(bounds[g], bounds[g + 1]):
+            found = -1
+            for c in range(first, k):
+                if seed[c, 0] * n[i, 0] + seed[c, 1] * n[i, 1] + seed[c, 2] * n[i, 2] >= cos_thr:
+                    found = c
+                    break
+            if found < 0:
+                found = k
+                for j in range(3):
+                    seed[k, j] = n[i, j]
+                k += 1
+            for j in range(3):
+                sums[found, j] += p[i, j]
+                nsum[found, j] += n[i, j]
+            count[found] += 1.0
+    out_p = np.empty((k, 3))
+    out_n = np.empty((k, 3))
+    for c in range(k):
+        norm = np.sqrt(nsum[c, 0] ** 2 + nsum[c, 1] ** 2 + nsum[c, 2] ** 2)
+        for j in range(3):
+            out_p[c, j] = sums[c, j] / count[c]
+            out_n[c, j] = nsum[c, j] / norm if norm > 0 else seed[c, j]
+    return out_p, out_n

@@ -1,0 +1,333 @@
+"""A thin static k-d index over :class:`scipy.spatial.cKDTree` with exact, deterministic answers.
+
+cKDTree finds candidates; every distance that decides a result is then recomputed here with one formula,
+:func:`exact_distances`, so that results do not depend on the tree's rounding, and ties are broken the same way
+everywhere: by distance, then by row index. A k-NN answer is *certified*: the candidate list is widened until
+the first point left out is provably farther than the k-th kept one, so ties at the boundary are never cut at
+random. Rows with exact ties therefore cost a second query, random data almost never does.
+"""
+from __future__ import annotations
+
+import contextlib
+import math
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from mks.errors import InputError
+from mks.spatial import _assemble
+
+#: Relative slack added to radii handed to the tree, far above float64 rounding of a distance (~1e-16).
+SLACK = 1e-9
+#: Absolute slack, so that a radius of 0 still finds exact duplicates (its square must not underflow).
+TINY = 1e-100
+#: Query rows are processed in chunks of this many, to bound temporary memory.
+CHUNK = 1 << 15
+
+
+@contextlib.contextmanager
+def _threads(workers):
+    """Limit OpenMP threads (pykdtree) to ``workers`` for the duration; -1 or None: leave as is."""
+    if workers is None or workers < 1:
+        yield
+        return
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:
+        yield
+        return
+    with threadpool_limits(limits=int(workers), user_api="openmp"):
+        yield
+
+
+def widen(r):
+    """A radius a little larger than ``r``: a superset radius for tree queries (inf stays inf)."""
+    return np.asarray(r, dtype=np.float64) * (1.0 + SLACK) + TINY
+
+
+def exact_distances(points: np.ndarray, queries: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """Euclidean distances from each query row to the indexed points ``points[idx[q]]``.
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, k)
+    queries : ndarray, shape (Q, k)
+    idx : ndarray of int, shape (Q, c); negative entries mean "no point" and give ``inf``.
+
+    Returns
+    -------
+    ndarray, shape (Q, c), float64
+    """
+    safe = np.where(idx < 0, 0, idx)
+    diff = points[safe] - queries[:, None, :]
+    d = np.sqrt((diff * diff).sum(axis=-1))
+    d[idx < 0] = np.inf
+    return d
+
+
+def pair_distances(points: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+    """Distances between rows ``points[i]`` and ``points[j]``, bit-identical to :func:`exact_distances`."""
+    out = np.empty(len(i), dtype=np.float64)
+    for s in range(0, len(i), CHUNK * 8):
+        diff = points[j[s:s + CHUNK * 8]] - points[i[s:s + CHUNK * 8]]
+        out[s:s + CHUNK * 8] = np.sqrt((diff * diff).sum(axis=-1))
+    return out
+
+
+def as_points(X, *, name: str = "points", dim: int | None = None, allow_nonfinite: bool = False) -> np.ndarray:
+    """Check and convert an ``(N, k)`` array of coordinates to C-contiguous float64."""
+    arr = np.asarray(X)
+    if arr.dtype.kind not in "biuf":
+        raise InputError(f"{name} must be numeric, got dtype {arr.dtype}")
+    if arr.ndim == 1 and dim is not None and arr.shape[0] == dim:
+        arr = arr[None, :]
+    if arr.ndim != 2:
+        raise InputError(f"{name} must have shape (N, k), got {arr.shape}")
+    if dim is not None and arr.shape[1] != dim:
+        raise InputError(f"{name} must have {dim} columns, got {arr.shape[1]}")
+    arr = np.ascontiguousarray(arr, dtype=np.float64)
+    if not allow_nonfinite and arr.size and not np.isfinite(arr).all():
+        bad = int((~np.isfinite(arr)).any(axis=1).sum())
+        raise InputError(f"{name}: {bad} row(s) hold NaN or inf")
+    return arr
+
+
+def sort_rows(D: np.ndarray, I: np.ndarray, need: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Sort each row by (distance, index); missing entries (inf, -1) go last.
+
+    Only rows not already strictly increasing are sorted; ``need`` (row numbers) may name them.
+    """
+    if D.shape[1] < 2:
+        return D, I
+    if need is None:
+        with np.errstate(invalid="ignore"):
+            step = np.diff(D, axis=1)
+            ordered = ((step > 0) | np.isinf(D[:, 1:])).all(axis=1)
+        need = np.flatnonzero(~ordered)
+    if need.size:
+        key = np.where(I[need] < 0, np.iinfo(np.int64).max, I[need])
+        order = np.lexsort((key, D[need]), axis=-1)
+        D[need] = np.take_along_axis(D[need], order, axis=1)
+        I[need] = np.take_along_axis(I[need], order, axis=1)
+    return D, I
+
+
+def _pykdtree():
+    try:
+        from pykdtree.kdtree import KDTree
+    except ImportError:  # optional: cKDTree gives the same answers, somewhat slower
+        return None
+    return KDTree
+
+
+def locality_order(points: np.ndarray) -> np.ndarray:
+    """A permutation that visits the points cell by cell on a grid of about 8 points per cell.
+
+    Tree queries issued in this order reuse the same tree nodes from one query to the next: on a randomly
+    ordered cloud this is 3-5x faster than querying in input order.
+    """
+    n, k = points.shape
+    if n < 2:
+        return np.arange(n, dtype=np.int64)
+    dims = min(k, 3)
+    lo = points[:, :dims].min(axis=0)
+    span = points[:, :dims].max(axis=0) - lo
+    g = max(1, int(round((n / 8.0) ** (1.0 / dims))))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cells = np.where(span > 0, (points[:, :dims] - lo) / np.where(span > 0, span, 1.0) * g, 0.0)
+    cells = np.clip(cells.astype(np.int64), 0, g - 1)
+    key = np.ravel_multi_index(tuple(cells.T), (g,) * dims)
+    return np.argsort(key, kind="stable")
+
+
+class KDIndex:
+    """A static k-d index over an ``(N, k)`` array with exact k-NN and radius queries.
+
+    Parameters
+    ----------
+    points : array_like, shape (N, k)
+        Finite coordinates (already scaled by the caller). N may be 0.
+    leafsize : int
+        cKDTree bucket size.
+    balanced : bool
+        Median splits (slower build, faster queries) or sliding-midpoint splits (about 2x faster build).
+    backend : {"auto", "scipy", "pykdtree"}
+        Tree that finds k-NN candidates. ``auto`` takes pykdtree for 16384 points or more where it is installed
+        (measured about 2x faster to build and to query than cKDTree, see ``docs/spatial.md``; below that size
+        its OpenMP start-up costs more than it saves). Radius queries always use cKDTree, built on first use.
+        Answers do not depend on the backend.
+    """
+
+    def __init__(self, points, *, leafsize: int = 16, balanced: bool = True, backend: str = "auto"):
+        self.points = as_points(points)
+        self.n, self.dim = self.points.shape
+        if self.dim == 0:
+            raise InputError("cannot index points with no coordinates (no key fields)")
+        if backend not in ("auto", "scipy", "pykdtree"):
+            raise InputError(f"backend must be 'auto', 'scipy' or 'pykdtree', got {backend!r}")
+        self._leafsize, self._balanced = leafsize, balanced
+        self._ckd = None
+        self._pyk = None
+        if self.n and (backend == "pykdtree" or (backend == "auto" and self.n >= 1 << 14)):
+            KDTree = _pykdtree()
+            if KDTree is None and backend == "pykdtree":
+                raise InputError("backend 'pykdtree' asked for, but pykdtree is not installed")
+            if KDTree is not None:
+                self._pyk = KDTree(self.points, leafsize=leafsize)
+        if self.n and self._pyk is None:
+            self._build_ckd()
+
+    def _build_ckd(self):
+        self._ckd = cKDTree(self.points, leafsize=self._leafsize, balanced_tree=self._balanced,
+                            compact_nodes=self._balanced)
+        return self._ckd
+
+    @property
+    def tree(self) -> cKDTree | None:
+        """The cKDTree over the points (built on first use when pykdtree serves the k-NN queries)."""
+        if self._ckd is None and self.n:
+            self._build_ckd()
+        return self._ckd
+
+    @property
+    def backend(self) -> str:
+        return "pykdtree" if self._pyk is not None else "scipy"
+
+    @property
+    def tree_order(self) -> np.ndarray:
+        """A cache-friendly query order of the rows (see :func:`locality_order`)."""
+        return locality_order(self.points)
+
+    def _query(self, Q, kq, ub, workers):
+        if self._pyk is not None:
+            _, idx = self._pyk.query(Q, k=kq, distance_upper_bound=None if math.isinf(ub) else ub)
+        else:
+            _, idx = self._ckd.query(Q, kq, distance_upper_bound=ub, workers=workers)
+        return idx
+
+    # ------------------------------------------------------------------------------------------ k-NN
+    def knn(self, queries, k: int, *, upper_bound: float = math.inf, workers: int = 1
+            ) -> tuple[np.ndarray, np.ndarray]:
+        """The k nearest indexed points of each query row, exactly.
+
+        Parameters
+        ----------
+        queries : array_like, shape (Q, k_dim)
+        k : int
+            Number of neighbours (the query point itself is found if it is indexed).
+        upper_bound : float
+            Only points at distance <= upper_bound are returned.
+        workers : int
+            Threads for the tree query (-1: all cores).
+
+        Returns
+        -------
+        D : ndarray, shape (Q, k), float64
+            Distances sorted ascending; ties are ordered by index. ``inf`` where fewer than k points qualify.
+        I : ndarray, shape (Q, k), int64
+            Indices into ``points``; -1 where missing.
+        """
+        Q = as_points(queries, name="queries", dim=self.dim)
+        k = int(k)
+        D = np.full((len(Q), k), np.inf)
+        I = np.full((len(Q), k), -1, dtype=np.int64)
+        if self.n == 0 or k <= 0 or len(Q) == 0:
+            return D, I
+        with _threads(workers if self._pyk is not None else None):
+            for s in range(0, len(Q), CHUNK):
+                D[s:s + CHUNK], I[s:s + CHUNK] = self._knn_chunk(Q[s:s + CHUNK], k, float(upper_bound), workers)
+        return D, I
+
+    def _knn_chunk(self, Q, k, upper_bound, workers):
+        n = self.n
+        outD = np.empty((len(Q), k))
+        outI = np.empty((len(Q), k), dtype=np.int64)
+        pending = np.arange(len(Q))
+        kq = min(k + 1, n)
+        ub = float(widen(upper_bound))
+        while pending.size:
+            idx = self._query(Q[pending], kq, ub, workers)
+            idx = np.asarray(idx, dtype=np.int64).reshape(len(pending), kq)
+            idx[idx >= n] = -1
+            if self.dim < 8:
+                D = np.empty(idx.shape)
+                need = np.flatnonzero(_assemble.knn_distances(self.points, Q[pending], idx, D))
+            else:
+                D, need = exact_distances(self.points, Q[pending], idx), None
+            D, idx = sort_rows(D, idx, need)
+            # Certified when every point not returned is provably farther than the k-th kept one (or than
+            # the bound): the tree returned everything (kq == n), or stopped short of kq inside the bound,
+            # or its farthest candidate is clearly beyond the limit.
+            if kq < n:  # then kq > k
+                lim = np.minimum(D[:, k - 1], upper_bound)
+                ok = (idx[:, -1] < 0) | (D[:, -1] > widen(lim))
+            else:
+                ok = np.ones(len(pending), dtype=bool)
+            done = pending[ok]
+            width = min(k, kq)
+            outD[done, :width] = D[ok, :width]
+            outI[done, :width] = idx[ok, :width]
+            if width < k:
+                outD[done, width:] = np.inf
+                outI[done, width:] = -1
+            pending = pending[~ok]
+            kq = min(2 * kq, n)
+        over = outD > upper_bound
+        outD[over] = np.inf
+        outI[over] = -1
+        return outD, outI
+
+    # ---------------------------------------------------------------------------------------- radius
+    def radius(self, queries, r, *, workers: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """All indexed points within distance ``r`` (inclusive) of each query row, exactly.
+
+        Parameters
+        ----------
+        queries : array_like, shape (Q, k_dim)
+        r : float or array_like, shape (Q,)
+            Radius per query row; may be ``inf``.
+
+        Returns
+        -------
+        indptr : ndarray, shape (Q + 1,)
+            Row q's answers are ``I[indptr[q]:indptr[q + 1]]``.
+        I : ndarray of int64
+            Indices, per row sorted by (distance, index).
+        D : ndarray of float64
+            The matching distances.
+        """
+        Q = as_points(queries, name="queries", dim=self.dim)
+        r = np.broadcast_to(np.asarray(r, dtype=np.float64), (len(Q),))
+        if np.any(r < 0) or np.isnan(r).any():
+            raise InputError("radius must be >= 0")
+        if self.n == 0 or len(Q) == 0:
+            return np.zeros(len(Q) + 1, dtype=np.int64), np.empty(0, np.int64), np.empty(0)
+        finite = np.isfinite(r)
+        wide = np.where(finite, widen(r), np.inf)
+        lists = self.tree.query_ball_point(Q, wide, workers=workers, return_sorted=False)
+        counts = np.fromiter((len(x) for x in lists), dtype=np.int64, count=len(lists))
+        cand = np.fromiter((j for x in lists for j in x), dtype=np.int64, count=int(counts.sum()))
+        cand_q = np.repeat(np.arange(len(Q)), counts)
+        cand_i = cand
+        diff = self.points[cand_i] - Q[cand_q]
+        d = np.sqrt((diff * diff).sum(axis=-1))
+        keep = d <= r[cand_q]
+        cand_q, cand_i, d = cand_q[keep], cand_i[keep], d[keep]
+        order = np.lexsort((cand_i, d, cand_q))
+        cand_q, cand_i, d = cand_q[order], cand_i[order], d[order]
+        indptr = np.zeros(len(Q) + 1, dtype=np.int64)
+        np.cumsum(np.bincount(cand_q, minlength=len(Q)), out=indptr[1:])
+        return indptr, cand_i, d
+
+    def pairs_within(self, r: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """All index pairs ``i < j`` with distance <= r, exactly; returns ``(i, j, d)``."""
+        if self.n < 2:
+            return np.empty(0, np.int64), np.empty(0, np.int64), np.empty(0)
+        if not math.isfinite(r):
+            i, j = np.triu_indices(self.n, 1)
+        else:
+            pairs = self.tree.query_pairs(float(widen(r)), output_type="ndarray")
+            i, j = pairs[:, 0].astype(np.int64), pairs[:, 1].astype(np.int64)
+        d = pair_distances(self.points, i, j)
+        keep = d <= r
+        return i[keep], j[keep], d[keep]
