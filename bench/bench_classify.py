@@ -7,7 +7,8 @@ Accuracy (in the notes of the RESULTS.md section):
    stratified group cross-validation;
 2. simulated views of procedural objects (drill, valve wheel, hose nozzle, cinder block, boxes and cylinders of
    random size) rendered by the simulated Kinect (:class:`mks.sim.rgbd.RGBDCamera`, its depth noise and dropouts):
-   trained on one set of viewpoints, tested on another (interleaved azimuths, then the opposite half circle).
+   trained on one set of viewpoints, tested on another (interleaved azimuths, then the opposite half circle);
+   once near and whole, once far (more depth noise) with up to half of each object cut away.
 
 Timings: one descriptor of a typical real segment, per descriptor. No other library implements CSH or this ESF
 variant, so there is no peer; the table has mks rows only.
@@ -24,7 +25,7 @@ from mks.models.descriptors import describe, describe_many
 from mks.models.shape_data import load_segments
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "classify"
-DESCRIPTORS = ("csh", "ppf", "esf", "csh+esf")
+DESCRIPTORS = ("csh", "ppf", "esf", "csh+esf", "csh+ppf")
 KERNELS = ("linear", "rbf")
 
 
@@ -130,19 +131,27 @@ def run(quick: bool):
 
     az = np.arange(0, 360, 60 if quick else 30)
     els = (30,) if quick else (15, 35, 55)
-    clouds, labels, azimuths = simulated_views(az, els, seed=1)
-    interleaved = (azimuths // (60 if quick else 30)) % 2 == 0
-    half = azimuths < 180
-    notes.append(f"simulated Kinect views, {len(set(labels.tolist()))} classes ({', '.join(sorted(set(labels)))}), "
-                 f"{len(clouds)} views at azimuths every {az[1] - az[0]}°, elevations {list(els)}°: accuracy "
-                 "trained on even azimuth steps / tested on odd ones | trained on azimuths < 180° / tested on the "
-                 "rest")
-    for desc in DESCRIPTORS:
-        F = describe_many(clouds, desc)
-        for kernel in KERNELS:
-            a1 = sim_accuracy(F[interleaved], labels[interleaved], F[~interleaved], labels[~interleaved], kernel)
-            a2 = sim_accuracy(F[half], labels[half], F[~half], labels[~half], kernel)
-            notes.append(f"  {desc} / {kernel}: {a1:.3f} | {a2:.3f}")
-    rows.append(measure(f"describe one simulated view ({clouds[0].n} points)", "mks csh",
-                        lambda: describe(clouds[0], "csh"), repeat=3, is_mks=True))
+    step = int(az[1] - az[0])
+    conditions = [("near (0.7-1.3 m), whole objects", dict(seed=1)),
+                  ("far (1.5-3 m, depth noise 3-14 mm), up to half of each object cut away",
+                   dict(seed=2, distance=(1.5, 3.0), occlusion=0.5))]
+    for title, kw in conditions:
+        clouds, labels, azimuths = simulated_views(az, els, **kw)
+        interleaved = (azimuths // step) % 2 == 0
+        half = azimuths < 180
+        notes.append(f"simulated Kinect views, {title}: {len(set(labels.tolist()))} classes "
+                     f"({', '.join(sorted(set(labels)))}), {len(clouds)} views (azimuths every {step}°, "
+                     f"elevations {list(els)}°, median {int(np.median([c.n for c in clouds]))} points): accuracy "
+                     "trained on even azimuth steps / tested on the odd ones | trained on azimuths < 180° / tested "
+                     "on the other half")
+        for desc in DESCRIPTORS:
+            F = describe_many(clouds, desc)
+            for kernel in KERNELS:
+                a1 = sim_accuracy(F[interleaved], labels[interleaved], F[~interleaved], labels[~interleaved],
+                                  kernel)
+                a2 = sim_accuracy(F[half], labels[half], F[~half], labels[~half], kernel)
+                notes.append(f"  {desc} / {kernel}: {a1:.3f} | {a2:.3f}")
+    defaults = ShapeClassifier()
+    notes.append(f"defaults of ShapeClassifier and 'mks classify train': descriptor={defaults.descriptor}, "
+                 f"kernel={defaults.kernel}, C={defaults.C:g}")
     return rows, notes

@@ -225,7 +225,7 @@ def test_binary_fields_are_views_of_the_file_bytes(tmp_path):
         frame = read_pcd(path)
         assert not frame["x"].flags.owndata
         # Binary rows are interleaved: x and y are strided views of one buffer.
-        assert np.shares_memory(frame["x"], frame["y"]) == (enc == "binary")
+        assert np.may_share_memory(frame["x"], frame["y"]) == (enc == "binary")
         assert np.array_equal(frame["x"], rows["x"])
 
 

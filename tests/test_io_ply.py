@@ -112,6 +112,8 @@ HEAD = "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty floa
      "no vertex element", None),
     ("ply\nformat binary_little_endian 1.0\nelement vertex 4\nproperty float x\nend_header\n\x00\x00", "PLY", None),
     ("not a ply file\n", "not a valid PLY header", None),
+    # Found by hypothesis: an element without properties made numpy's memory map divide by zero (SIGFPE).
+    ("ply\nformat binary_little_endian 1.0\nelement vertex 2\nend_header\n", "have no properties", None),
 ])
 def test_bad_ply(tmp_path, text, message, line):
     path = tmp_path / "bad.ply"

@@ -13,17 +13,17 @@ import trimesh
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
-from scipy.spatial.distance import pdist
 from scipy.spatial.transform import Rotation
 
 from mks.errors import ConfigError, FormatError, InputError
 from mks.frame import Frame
-from mks.models.ppf import (MatchSettings, ModelSettings, PPFDetector, PPFModel, local_frames, model_diameter,
-                            planar_angles, point_pair_features, quantize_features, voxel_subsample)
+from mks.models.ppf import (MatchSettings, ModelSettings, PPFDetector, PPFModel, local_frames, planar_angles,
+                            point_pair_features, quantize_features, voxel_subsample)
 from mks.models.ppf.feature import pose_from_alignment, vector_angles
 from mks.models.ppf.kernels import pair_feature
 from mks.models.ppf.table import build_pair_table
-from mks.models.ppf.verify import suppress, visible_mask
+from mks.models.ppf.cloud import orient_normals, view_direction
+from mks.models.ppf.verify import suppress, view_coverage, visible_mask
 from mks.transform import rotation_angle_deg, transform_points, transform_vectors
 
 finite = st.floats(-10, 10, allow_nan=False, allow_infinity=False)
@@ -153,16 +153,6 @@ def test_alignment_recovers_the_pose(seed):
 
 
 # ------------------------------------------------------------------------------------------- sampling, table
-def test_model_diameter_matches_brute_force(rng):
-    """Oracle: the maximum of scipy's pdist over all points (also for a flat cloud, where the hull fails)."""
-    p = rng.normal(size=(500, 3)) * [1, 2, 0.5]
-    assert model_diameter(p) == pytest.approx(pdist(p).max())
-    flat = np.column_stack([rng.uniform(size=(300, 2)), np.zeros(300)])
-    assert model_diameter(flat) == pytest.approx(pdist(flat).max(), rel=0.02)
-    with pytest.raises(InputError):
-        model_diameter(p[:1])
-
-
 def test_voxel_subsample(rng):
     """Oracles: brute-force voxel centroids (grouping by floor division); with normal clustering a voxel on an
     edge keeps one point per face."""
@@ -208,6 +198,15 @@ def test_pair_table_matches_brute_force(rng):
     np.testing.assert_allclose(np.sort(table.phi), np.sort(phi), atol=1e-6)
     ref, ph = table.lookup(int(table.keys[0]))
     assert len(ref) == table.offsets[1] and table.lookup(-5)[0].size == 0
+    # A cap keeps at most that many pairs per key, all of them from the full table.
+    capped = build_pair_table(p, n, distance_step=step, distance_bins=dbins, angle_bins=bins,
+                              min_normal_angle=min_angle, max_bin_pairs=2)
+    counts = np.diff(table.offsets)
+    assert np.array_equal(capped.keys, table.keys)
+    assert np.array_equal(np.diff(capped.offsets), np.minimum(counts, 2))
+    full = {(int(k), int(r), float(f)) for k, r, f in zip(np.repeat(table.keys, counts), table.reference, table.phi)}
+    kept = zip(np.repeat(capped.keys, np.diff(capped.offsets)), capped.reference, capped.phi)
+    assert all((int(k), int(r), float(f)) in full for k, r, f in kept)
 
 
 # ----------------------------------------------------------------------------------------------- detection
@@ -330,14 +329,15 @@ def test_bad_inputs(detector):
 
 # --------------------------------------------------------------------------------------- verification
 def test_visibility_of_two_spheres():
-    """Oracle: geometry. Seen from far along +z, a sphere shows the hemisphere facing the sensor; a second sphere
-    right behind it is hidden, except for the rim that sticks out."""
+    """Oracle: geometry. Seen from far along +z, a sphere shows the cap facing the sensor at less than the
+    maximum incidence (75 degrees); a second sphere right behind it is hidden, except for the rim that sticks
+    out."""
     ball = trimesh.creation.icosphere(subdivisions=4, radius=0.1)
     p, n = np.asarray(ball.vertices), np.asarray(ball.vertex_normals)
     eye = np.array([0, 0, 10.0])
     vis = visible_mask(p, n, eye, step=0.01)
-    facing = n @ (eye / 10.0) > 0.01
-    assert (vis == (n @ (eye / 10.0) > 0)).mean() > 0.99 and vis[facing].all()
+    cos_incidence = np.einsum("ij,ij->i", n, eye - p) / np.linalg.norm(eye - p, axis=1)
+    np.testing.assert_array_equal(vis, cos_incidence > np.cos(np.radians(75)))
     behind = p + [0, 0, -0.5]
     both = visible_mask(np.vstack([p, behind]), np.vstack([n, n]), eye, step=0.01)
     assert both[: len(p)].sum() == vis.sum()
@@ -348,3 +348,43 @@ def test_suppress():
     """Oracle: by hand: hypotheses sharing most scene inliers with a better one are dropped."""
     inl = [np.arange(0, 100), np.arange(10, 110), np.arange(200, 260), np.array([], dtype=int)]
     assert suppress(np.array([0.9, 0.95, 0.5, 0.99]), inl, 300, max_overlap=0.5) == [1, 2]
+
+
+def test_view_coverage():
+    """Oracle: geometry. From a viewpoint at distance D a sphere of radius R shows the cap where the incidence
+    is below 75 degrees: polar angles with (D cos t - R) / |e - p| > cos 75, a fraction (1 - cos t_max) / 2 of its
+    area (the views sit at 10 R + step); a model that is itself such a cap shows all of it."""
+    ball = trimesh.creation.icosphere(subdivisions=4, radius=0.1)
+    p, n = np.asarray(ball.vertices), np.asarray(ball.vertex_normals)
+    R, D = 0.1, 10 * 0.1 + 0.01
+    t = np.linspace(0, np.pi, 100001)
+    seen = (D * np.cos(t) - R) / np.sqrt(D * D - 2 * D * R * np.cos(t) + R * R) > np.cos(np.radians(75))
+    expected = (1 - np.cos(t[seen].max())) / 2
+    assert view_coverage(p, n, 0.01, n_views=200) == pytest.approx(expected, abs=0.02)
+    cap = n[:, 2] > np.cos(np.radians(60))
+    assert view_coverage(p[cap], n[cap], 0.01, n_views=200) > 0.95
+
+
+def test_orient_normals(rng):
+    """Oracle: construction. A dome seen from +z with random normal signs: without a viewpoint the normals turn
+    towards the view direction (+z), with a viewpoint below towards it. A bumpy plane (ambiguous on its own) gets
+    one consistent side along its axis. Normals all over the sphere have no view direction."""
+    xy = rng.uniform(-1, 1, size=(2000, 2))
+    dome = np.column_stack([xy, 0.3 * (1 - (xy ** 2).sum(axis=1))])
+    n = np.column_stack([0.6 * xy, np.ones(2000)])
+    n /= np.linalg.norm(n, axis=1)[:, None]
+    signs = rng.choice([-1.0, 1.0], size=(2000, 1))
+    out, direction = orient_normals(dome, n * signs, None)
+    np.testing.assert_allclose(out, n)
+    assert direction[2] > 0.9
+    out, direction = orient_normals(dome, n * signs, np.array([0.0, 0.0, -5.0]))
+    np.testing.assert_allclose(out, -n)
+    assert direction is None
+    bumpy = np.column_stack([xy, 0.05 * np.sin(3 * xy[:, 0])])
+    nb = np.column_stack([-0.15 * np.cos(3 * xy[:, 0]), np.zeros(2000), np.ones(2000)])
+    nb /= np.linalg.norm(nb, axis=1)[:, None]
+    out, direction = orient_normals(bumpy, nb * signs, None)
+    assert abs(direction[2]) > 0.99
+    np.testing.assert_allclose(out, nb * np.sign(direction[2]))
+    ball = trimesh.creation.icosphere(subdivisions=3)
+    assert view_direction(np.asarray(ball.vertices), np.asarray(ball.vertex_normals)) is None

@@ -112,3 +112,18 @@ def test_bad_input_is_reported():
     with pytest.raises(InputError, match="empty"):
         RayCaster(trimesh.Trimesh())
     assert caster.cast(np.zeros(3), np.zeros((0, 3))).t.shape == (0,)
+
+
+@pytest.mark.parametrize("robust", [True, False])
+def test_rays_through_vertices_and_edges_hit_a_closed_mesh(robust):
+    """Oracle: every ray entering a closed sphere through one of its vertices or edge midpoints must hit it
+    (the worst case for a non-watertight traversal; non-robust mode may lose at most 1 in 10,000)."""
+    m = trimesh.creation.icosphere(subdivisions=4, radius=1.0)
+    rng = np.random.default_rng(4)
+    targets = np.vstack([m.vertices, m.vertices[m.edges_unique].mean(axis=1)])
+    o = targets * 3 + rng.normal(size=targets.shape)
+    d = _unit(targets - o)
+    entering = -(d * _unit(targets)).sum(axis=1) > 0.5
+    hits = RayCaster(m, robust=robust).cast(o[entering], d[entering])
+    misses = int((~hits.hit).sum())
+    assert misses == 0 if robust else misses <= max(1, entering.sum() // 10_000)

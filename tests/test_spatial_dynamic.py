@@ -148,3 +148,19 @@ def test_stable_ids_and_errors():
     empty = DynamicIndex(3)
     D, I = empty.knn(np.zeros((2, 3)), 3)
     assert np.all(I == -1) and np.all(np.isinf(D))
+
+
+def test_big_batch_path_with_masked_dead_points(rng):
+    """Big tree + big query batch takes the masked pykdtree path; answers still equal a fresh static index."""
+    pytest.importorskip("pykdtree")
+    index = DynamicIndex(3, buffer_size=64)
+    X = np.round(rng.random((70_000, 3)) * 40) / 40  # lattice: ties and duplicates
+    index.insert_batch(X)
+    index.delete(rng.permutation(70_000)[:5000])
+    for p in rng.random((300, 3)):
+        index.insert(p)
+    ids = index.ids
+    Q = rng.random((4096, 3))
+    D, I = index.knn(Q, 8)
+    sD, sI = KDIndex(index.points(), backend="scipy").knn(Q, 8)
+    assert np.array_equal(D, sD) and np.array_equal(I, ids[sI])

@@ -213,3 +213,15 @@ def test_backends_give_identical_graphs(rng):
     sub = X[:1500]
     A, D = brute_spg(sub, 12, math.inf)
     assert np.array_equal(_adjacency(proximity_graph(sub, m=12, backend="pykdtree")), A)
+
+
+def test_masked_knn_equals_knn_on_the_rest(rng):
+    pytest.importorskip("pykdtree")
+    X = np.round(rng.random((3000, 2)) * 20) / 20
+    mask = rng.random(3000) < 0.4
+    keep = np.flatnonzero(~mask)
+    D, I = KDIndex(X, backend="pykdtree").knn(X[:400], 6, mask=mask)
+    d, i = KDIndex(X[keep], backend="scipy").knn(X[:400], 6)
+    assert np.array_equal(D, d) and np.array_equal(I, keep[i])
+    with pytest.raises(InputError, match="pykdtree"):
+        KDIndex(X, backend="scipy").knn(X[:2], 2, mask=mask)

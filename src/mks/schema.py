@@ -291,10 +291,15 @@ def coerce_values(values: np.ndarray, schema: FieldSchema) -> np.ndarray:
         A new array of ``schema.dtype``; NaN stays NaN in floating fields.
     """
     arr = np.asarray(values, dtype=np.float64)
+    lo, hi, res = schema.valid_min, schema.valid_max, schema.resolution
     with np.errstate(invalid="ignore"):
-        arr = np.clip(arr, schema.valid_min, schema.valid_max)
-        if schema.resolution > 0:
-            arr = np.round(arr / schema.resolution) * schema.resolution
+        arr = np.clip(arr, lo, hi)
+        if res > 0:
+            arr = np.round(arr / res) * res
+            # Rounding may step past a bound that is not on the grid: use the last grid value inside instead.
+            g_lo, g_hi = math.ceil(lo / res) * res if math.isfinite(lo) else lo, \
+                math.floor(hi / res) * res if math.isfinite(hi) else hi
+            arr = np.clip(arr, g_lo, g_hi) if g_lo <= g_hi else np.clip(arr, lo, hi)
     dt = schema.np_dtype
     if dt.kind in "iub":
         if not np.all(np.isfinite(arr)):

@@ -33,7 +33,8 @@ def transform_points(T_target_source: np.ndarray, points: np.ndarray) -> np.ndar
     T = np.asarray(T_target_source)
     p = np.asarray(points)
     out_dtype = p.dtype if p.dtype.kind == "f" else np.float64
-    return (p @ T[:3, :3].T.astype(out_dtype) + T[:3, 3].astype(out_dtype)).astype(out_dtype, copy=False)
+    # einsum, not matmul: a (N, 3) @ (3, 3) product goes through BLAS threads that thrash on a busy machine.
+    return np.einsum("ij,nj->ni", T[:3, :3].astype(out_dtype), p) + T[:3, 3].astype(out_dtype)
 
 
 def transform_vectors(T_target_source: np.ndarray, vectors: np.ndarray) -> np.ndarray:
@@ -41,7 +42,7 @@ def transform_vectors(T_target_source: np.ndarray, vectors: np.ndarray) -> np.nd
     T = np.asarray(T_target_source)
     v = np.asarray(vectors)
     out_dtype = v.dtype if v.dtype.kind == "f" else np.float64
-    return (v @ T[:3, :3].T.astype(out_dtype)).astype(out_dtype, copy=False)
+    return np.einsum("ij,nj->ni", T[:3, :3].astype(out_dtype), v)
 
 
 def invert(T_target_source: np.ndarray) -> np.ndarray:

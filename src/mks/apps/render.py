@@ -37,7 +37,8 @@ def segment_colors(labels: np.ndarray) -> np.ndarray:
 
 def render_scene(points: np.ndarray, labels: np.ndarray, path: str | os.PathLike, *,
                  overlays: list[Overlay] = (), title: str = "", annotations: list[tuple[np.ndarray, str]] = (),
-                 max_points: int = 60000, seed: int = 0, dpi: int = 110) -> None:
+                 focus: tuple[np.ndarray, np.ndarray] | None = None, max_points: int = 60000, seed: int = 0,
+                 dpi: int = 110) -> None:
     """Write a PNG with two views of a labelled cloud: a perspective view and a top-down view.
 
     Parameters
@@ -52,6 +53,8 @@ def render_scene(points: np.ndarray, labels: np.ndarray, path: str | os.PathLike
         Point sets drawn on top, such as a detected model.
     annotations : list of (position (3,), text)
         Text labels drawn at 3-D positions, such as each object's class.
+    focus : (ndarray (3,), ndarray (3,)), optional
+        Box (lo, hi) in metres that both views show; default the whole cloud. Points outside it are not drawn.
     max_points : int
         Scene points drawn at most (a seeded subsample keeps the picture fast to draw).
     """
@@ -65,6 +68,9 @@ def render_scene(points: np.ndarray, labels: np.ndarray, path: str | os.PathLike
     if pts.ndim != 2 or pts.shape[1] != 3 or lab.shape != (pts.shape[0],):
         raise InputError(f"render_scene needs points (N, 3) and labels (N,), got {pts.shape} and {lab.shape}")
     ok = np.isfinite(pts).all(axis=1)
+    if focus is not None:
+        lo_f, hi_f = (np.asarray(v, dtype=np.float64) for v in focus)
+        ok &= np.all((pts >= lo_f) & (pts <= hi_f), axis=1)
     pts, lab = pts[ok], lab[ok]
     if pts.shape[0] > max_points:
         keep = np.random.default_rng(seed).choice(pts.shape[0], max_points, replace=False)
@@ -93,7 +99,7 @@ def render_scene(points: np.ndarray, labels: np.ndarray, path: str | os.PathLike
         ax2.annotate(text, (pos[0], pos[1]), fontsize=8, weight="bold", xytext=(4, 4),
                      textcoords="offset points")
     if len(pts):
-        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        lo, hi = (pts.min(axis=0), pts.max(axis=0)) if focus is None else (lo_f, hi_f)
         half = (hi - lo).max() / 2 + 1e-9
         mid = (hi + lo) / 2
         ax3.set_xlim(mid[0] - half, mid[0] + half)
@@ -104,6 +110,9 @@ def render_scene(points: np.ndarray, labels: np.ndarray, path: str | os.PathLike
     ax3.set_ylabel("y [m]")
     ax3.set_zlabel("z [m]")
     ax2.set_aspect("equal", adjustable="datalim")
+    if focus is not None:
+        ax2.set_xlim(lo_f[0], hi_f[0])
+        ax2.set_ylim(lo_f[1], hi_f[1])
     ax2.set_xlabel("x [m]")
     ax2.set_ylabel("y [m]")
     ax2.set_title("top view")

@@ -80,6 +80,7 @@ def run(args) -> int | None:
     import numpy as np
 
     import mks.io
+    from mks.frame import Frame
     from mks.geometry import filters
 
     if not (args.passes or args.crop or args.outliers or args.voxel is not None):
@@ -123,6 +124,11 @@ def run(args) -> int | None:
         result, vidx = filters.voxel_down_sample(result, args.voxel, mode=args.voxel_mode)
         index = index[vidx]
         stages.append({"stage": f"voxel {args.voxel:g} {args.voxel_mode}", "points": result.n})
+    if mks.io.format_of(out) != "npz":
+        # Other formats cannot store the row map (--index writes it); do not warn that it is lost.
+        result = Frame(result.fields, schema=result.schema, shape=result.shape, frame_id=result.frame_id,
+                       stamp=result.stamp, T_frame_sensor=result.T_frame_sensor, dont_care=result.dont_care,
+                       meta=result.meta)
     mks.io.write(result, out, encoding=args.encoding, force=args.force)
     if index_out is not None:
         np.savetxt(index_out, index, fmt="%d")

@@ -18,7 +18,7 @@ from scipy.spatial import cKDTree
 
 from mks.errors import InputError
 from mks.frame import Frame
-from mks.geometry._rows import column_min, finite_rows, row_dot
+from mks.geometry._rows import column_min, finite_rows
 from mks.geometry._voxelhash import group_keys, voxel_key
 from mks.schema import NORMALS, XYZ
 from mks.transform import check_transform, invert, transform_points

@@ -244,3 +244,16 @@ def filter_errors(predicted: np.ndarray, truth: np.ndarray) -> dict[str, float]:
         "n_ground": ng,
         "n_object": no,
     }
+
+
+def membership_mask(frame: Frame, subset: Frame) -> np.ndarray:
+    """Rows of ``frame`` whose stored ``x y z`` occur exactly (bit for bit, as float32) in ``subset``, (N,) bool.
+
+    The ISPRS reference of a sample is the file of its ground points, so the ground truth of each point of the
+    full cloud is its membership in that file.
+    """
+    def rows(fr: Frame) -> np.ndarray:
+        xyz = np.ascontiguousarray(np.column_stack([np.asarray(fr[c], dtype=np.float32) for c in "xyz"]))
+        return xyz.view(np.dtype((np.void, 12))).reshape(-1)
+
+    return np.isin(rows(frame), rows(subset))

@@ -55,11 +55,13 @@ def eig_sym3(cov6: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     than batched ``numpy.linalg.eigh`` and agrees with it to ~1e-9 relative.
     """
     c = np.asarray(cov6, dtype=np.float64)
-    scale = np.abs(c).max(axis=1)
+    # Column by column throughout: numpy is slow on (M, 3) and (M, 6) arrays' short axis.
+    cols = [c[:, j] for j in range(6)]
+    with np.errstate(invalid="ignore"):
+        scale = np.maximum.reduce([np.abs(col) for col in cols])
     ok = np.isfinite(scale) & (scale > 0)
-    s = np.where(ok, scale, 1.0)[:, None]
-    a = c / s
-    xx, xy, xz, yy, yz, zz = a.T
+    s = np.where(ok, scale, 1.0)
+    xx, xy, xz, yy, yz, zz = (col / s for col in cols)
     q = (xx + yy + zz) / 3.0
     p1 = xy * xy + xz * xz + yz * yz
     dx, dy, dz = xx - q, yy - q, zz - q
@@ -73,32 +75,42 @@ def eig_sym3(cov6: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     l0 = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
     l1 = 3.0 * q - l2 - l0
     # Rows of A - l0 I; the null vector is the best-conditioned cross product of two rows.
-    r0 = np.stack([xx - l0, xy, xz], axis=1)
-    r1 = np.stack([xy, yy - l0, yz], axis=1)
-    r2 = np.stack([xz, yz, zz - l0], axis=1)
-    cands = np.stack([np.cross(r0, r1), np.cross(r0, r2), np.cross(r1, r2)], axis=1)
-    n2 = np.einsum("mki,mki->mk", cands, cands)
-    best = n2.argmax(axis=1)
-    rows = np.arange(len(best))
-    v = cands[rows, best]
-    nv = np.sqrt(n2[rows, best])
+    a0, b1, c2 = xx - l0, yy - l0, zz - l0
+    rows = ((a0, xy, xz), (xy, b1, yz), (xz, yz, c2))
+    best = None
+    for i, j in ((0, 1), (0, 2), (1, 2)):
+        (u0, u1, u2), (w0, w1, w2) = rows[i], rows[j]
+        cand = (u1 * w2 - u2 * w1, u2 * w0 - u0 * w2, u0 * w1 - u1 * w0)
+        n2 = cand[0] * cand[0] + cand[1] * cand[1] + cand[2] * cand[2]
+        if best is None:
+            best, best_n2 = cand, n2
+        else:
+            take = n2 > best_n2
+            best = tuple(np.where(take, cn, bn) for cn, bn in zip(cand, best))
+            best_n2 = np.where(take, n2, best_n2)
+    nv = np.sqrt(best_n2)
     good = ok & (nv > 1e-30)
     # Isotropic matrices (p == 0): every direction is an eigenvector; choose z, deterministic.
     iso = ok & ~pz
     with np.errstate(invalid="ignore", divide="ignore"):
-        v = v / nv[:, None]
-    v[iso] = (0.0, 0.0, 1.0)
-    v[~(good | iso)] = np.nan
+        vx, vy, vz = (b / nv for b in best)
+    vx = np.where(iso, 0.0, vx)
+    vy = np.where(iso, 0.0, vy)
+    vz = np.where(iso, 1.0, vz)
+    bad = ~(good | iso)
     # The cubic's roots lose precision (~sqrt(eps) * λ2) near repeated roots; the Rayleigh quotient of the
     # eigenvector is accurate to second order, which matters for λ0 (curvature, plane RMS) on flat patches.
-    av = np.stack([xx * v[:, 0] + xy * v[:, 1] + xz * v[:, 2], xy * v[:, 0] + yy * v[:, 1] + yz * v[:, 2],
-                   xz * v[:, 0] + yz * v[:, 1] + zz * v[:, 2]], axis=1)
-    ray = np.einsum("ij,ij->i", v, av)
+    ray = (vx * (xx * vx + xy * vy + xz * vz) + vy * (xy * vx + yy * vy + yz * vz)
+           + vz * (xz * vx + yz * vy + zz * vz))
     fix = good | iso
     l0 = np.where(fix, np.minimum(ray, l1), l0)
     l1 = np.where(fix, 3.0 * q - l2 - l0, l1)
-    evals = np.maximum(np.stack([l0, l1, l2], axis=1), 0.0) * s
-    evals[~ok] = np.nan
+    evals = np.empty((len(c), 3))
+    for j, lam in enumerate((l0, l1, l2)):
+        evals[:, j] = np.where(ok, np.maximum(lam, 0.0) * s, np.nan)
+    v = np.empty((len(c), 3))
+    for j, comp in enumerate((vx, vy, vz)):
+        v[:, j] = np.where(bad, np.nan, comp)
     return evals, v
 
 
@@ -161,7 +173,7 @@ def _knn_index(pts: np.ndarray):
     return cKDTree(pts)
 
 
-def knn_query(tree, queries: np.ndarray, k: int, *, upper_bound: float = np.inf,
+def _knn_query(tree, queries: np.ndarray, k: int, *, upper_bound: float = np.inf,
               workers: int = -1) -> np.ndarray:
     """Indices (M, k) of the k nearest points of a :func:`_knn_index` tree; ``n`` marks a missing neighbour."""
     if _pykdtree is not None and isinstance(tree, _pykdtree.KDTree):
@@ -185,7 +197,7 @@ def _knn_cov(pts: np.ndarray, k: int, radius: float | None, workers: int) -> np.
     ub = np.inf if radius is None else float(radius)
     for lo in range(0, n, _CHUNK):
         q = queries[lo:lo + _CHUNK]
-        idx = knn_query(tree, pts[q], k, upper_bound=ub, workers=workers)
+        idx = _knn_query(tree, pts[q], k, upper_bound=ub, workers=workers)
         out[q] = _gather_cov(pts, idx, n)
     return out
 
@@ -294,7 +306,7 @@ def estimate_normals_array(points: np.ndarray, *, k: int = 16, radius: float | N
     viewpoint : array_like, shape (3,)
         Normals are flipped to point toward this position (the sensor), same frame as ``points``.
     workers : int
-        Threads for the k-d tree (-1: all cores).
+        Threads for scipy's k-d tree (-1: all cores); pykdtree, when installed, uses its OpenMP threads.
     return_eigenvalues : bool
         Also return the covariance eigenvalues (N, 3), ascending, in m².
 
@@ -319,14 +331,20 @@ def estimate_normals_array(points: np.ndarray, *, k: int = 16, radius: float | N
 
 # -------------------------------------------------------------------------------------- organized frames
 def _box_sums(integral: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """Sums over the window of half-size ``r`` (H, W) around every pixel, from a zero-padded integral image."""
+    """Per channel, sums over the window of half-size ``r`` (H, W) around every pixel.
+
+    ``integral`` is a zero-padded integral image, channels first: shape (C, H + 1, W + 1). Returns (C, H * W).
+    """
     h, w = r.shape
     ii, jj = np.indices((h, w))
     i0 = np.clip(ii - r, 0, h).ravel()
     i1 = np.clip(ii + r + 1, 0, h).ravel()
     j0 = np.clip(jj - r, 0, w).ravel()
     j1 = np.clip(jj + r + 1, 0, w).ravel()
-    return integral[i1, j1] - integral[i0, j1] - integral[i1, j0] + integral[i0, j0]
+    w1 = w + 1
+    a, b, c, d = i1 * w1 + j1, i0 * w1 + j1, i1 * w1 + j0, i0 * w1 + j0
+    flat = integral.reshape(len(integral), -1)
+    return np.stack([ch[a] - ch[b] - ch[c] + ch[d] for ch in flat])
 
 
 def organized_window_sizes(z: np.ndarray, *, window: int = 4, reference_depth: float = 1.0,
@@ -334,8 +352,8 @@ def organized_window_sizes(z: np.ndarray, *, window: int = 4, reference_depth: f
                            max_depth_change: float = 0.02) -> np.ndarray:
     """Half-size in pixels of each pixel's normal-estimation window, shape (H, W), int.
 
-    The window is ``window`` pixels at ``reference_depth`` metres and grows in proportion to depth (range noise
-    grows with depth), at most ``max_window``; it never reaches past a depth discontinuity (neighbouring depths
+    ``z`` is the depth image (metres; NaN = no return). The window is ``window`` pixels at ``reference_depth``
+    metres and grows in proportion to depth (range noise grows with depth), at most ``max_window``; it never reaches past a depth discontinuity (neighbouring depths
     differing by more than ``max_depth_change`` times the depth), except that it is at least 1.
     """
     valid = np.isfinite(z)
@@ -360,15 +378,18 @@ def organized_window_sizes(z: np.ndarray, *, window: int = 4, reference_depth: f
     return r.astype(np.int64)
 
 
-def organized_covariances(xyz_image: np.ndarray, *, window: int = 4, reference_depth: float = 1.0,
-                          max_window: int = 12, depth_dependent: bool = True, max_depth_change: float = 0.02,
-                          min_valid: float = 0.25) -> np.ndarray:
+def organized_covariances(xyz_image: np.ndarray, *, origin=(0.0, 0.0, 0.0), window: int = 4,
+                          reference_depth: float = 1.0, max_window: int = 12, depth_dependent: bool = True,
+                          max_depth_change: float = 0.02, min_valid: float = 0.25) -> np.ndarray:
     """Covariance of each pixel's image window through integral images, shape (H*W, 6).
 
     Parameters
     ----------
     xyz_image : ndarray, shape (H, W, 3)
-        Organized locations in metres; NaN = no return. Depth is the z coordinate (sensor frame).
+        Organized locations in metres; NaN = no return.
+    origin : array_like, shape (3,)
+        Sensor position: "depth" is each point's distance from it (so no sensor orientation is needed; PCD
+        viewpoint orientations are often unreliable).
     window, reference_depth, max_window, depth_dependent, max_depth_change
         See :func:`organized_window_sizes`.
     min_valid : float
@@ -382,18 +403,25 @@ def organized_covariances(xyz_image: np.ndarray, *, window: int = 4, reference_d
     if not valid.any():
         return np.full((h * w, 6), np.nan)
     centre = column_mean(img[valid])
-    p = np.where(valid[..., None], img - centre, 0.0).reshape(-1, 3)
-    chans = np.concatenate([valid.reshape(-1, 1).astype(np.float64), p, _products(p)], axis=1)
-    integral = np.zeros((h + 1, w + 1, 10))
-    integral[1:, 1:] = chans.reshape(h, w, 10).cumsum(axis=0).cumsum(axis=1)
-    r = organized_window_sizes(np.where(valid, img[..., 2], np.nan), window=window,
+    x, y, z = (np.where(valid, img[..., c] - centre[c], 0.0) for c in range(3))
+    chans = [valid.astype(np.float64), x, y, z, x * x, x * y, x * z, y * y, y * z, z * z]
+    integral = np.zeros((10, h + 1, w + 1))
+    for c, ch in enumerate(chans):
+        integral[c, 1:, 1:] = ch.cumsum(axis=0).cumsum(axis=1)
+    o = np.asarray(origin, dtype=np.float64)
+    rng = np.sqrt(sum((img[..., c] - o[c]) ** 2 for c in range(3)))
+    r = organized_window_sizes(np.where(valid, rng, np.nan), window=window,
                                reference_depth=reference_depth, max_window=max_window,
                                depth_dependent=depth_dependent, max_depth_change=max_depth_change)
     sums = _box_sums(integral, r)
-    cnt = sums[:, 0]
-    cov = _moments_to_cov(cnt, sums[:, 1:4], sums[:, 4:])
-    area = (2 * r.ravel() + 1) ** 2
-    cov[(cnt < np.maximum(3, min_valid * area)) | ~valid.ravel()] = np.nan
+    cnt = sums[0]
+    bad = (cnt < np.maximum(3, min_valid * (2 * r.ravel() + 1) ** 2)) | ~valid.ravel()
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mx, my, mz = sums[1] / cnt, sums[2] / cnt, sums[3] / cnt
+        cov = np.empty((h * w, 6))
+        for j, (ch, u, v) in enumerate(((4, mx, mx), (5, mx, my), (6, mx, mz), (7, my, my), (8, my, mz),
+                                        (9, mz, mz))):
+            cov[:, j] = np.where(bad, np.nan, sums[ch] / cnt - u * v)
     return cov
 
 
@@ -401,16 +429,8 @@ def organized_covariances(xyz_image: np.ndarray, *, window: int = 4, reference_d
 def _frame_covariances(frame: Frame, k, radius, max_nn, organized_kw) -> tuple[np.ndarray, np.ndarray]:
     pts = np.asarray(frame.xyz, dtype=np.float64)
     if k is None and radius is None and frame.is_organized:
-        # Image windows are laid out in the sensor's image: depth is z in the sensor frame.
-        T_sensor_frame = np.linalg.inv(frame.T_frame_sensor)
-        ps = pts @ T_sensor_frame[:3, :3].T + T_sensor_frame[:3, 3]
-        cov_s = organized_covariances(ps.reshape(frame.shape + (3,)), **organized_kw)
-        # Rotate the covariance back into the frame: C_f = R C_s R^T.
-        R = frame.T_frame_sensor[:3, :3]
-        full = cov_s[:, [0, 1, 2, 1, 3, 4, 2, 4, 5]].reshape(-1, 3, 3)
-        full = np.einsum("ij,njk,lk->nil", R, full, R)
-        cov = full.reshape(-1, 9)[:, [0, 1, 2, 4, 5, 8]]
-        return pts, cov
+        return pts, organized_covariances(pts.reshape(frame.shape + (3,)), origin=frame.sensor_origin,
+                                          **organized_kw)
     if organized_kw:
         raise InputError(f"options {sorted(organized_kw)} apply only to organized frames without k or radius")
     return pts, neighbourhood_covariances(pts, k=16 if k is None else k, radius=radius, max_nn=max_nn)

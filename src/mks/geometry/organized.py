@@ -231,7 +231,7 @@ class PlaneComparator:
     """
 
     angular_threshold: float = np.deg2rad(3.0)
-    distance_threshold: float = 0.01
+    distance_threshold: float = 0.02
     depth_dependent: bool = True
 
     def __post_init__(self):
@@ -318,18 +318,28 @@ class ConvexityComparator:
             raise InputError(f"step must be a positive odd integer, got {self.step!r}")
 
     def connect(self, view: OrganizedView):
+        from scipy import ndimage
+
         half = (int(self.step) - 1) // 2
         h, w = view.shape
         out = []
         for axis in (0, 1):
+            # Edge (c, c+1) gets the score of the pixel pair (c - half, c + 1 + half); edges without one stay.
+            edge_scores = np.full((h - 1, w) if axis == 0 else (h, w - 1), np.inf, dtype=np.float32)
             score = convexity_scores(view, axis, int(self.step))
-            # Edge (c, c+1) gets the score of the pair (c - half, c + 1 + half); edges without one stay linked.
-            keep = np.ones((h, w - 1) if axis == 1 else (h - 1, w), dtype=bool)
             inner = (slice(half, half + score.shape[0]), slice(None)) if axis == 0 else \
                 (slice(None), slice(half, half + score.shape[1]))
-            with np.errstate(invalid="ignore"):
-                keep[inner] = ~(score < -self.concave_threshold)
-            out.append(keep)
+            edge_scores[inner] = np.where(np.isfinite(score), score, np.inf)
+            # A wide baseline scores several edges around one crease alike: cut only the first edge of the run
+            # that reaches the local minimum, so that no sliver of pixels is left between two cuts.
+            local_min = ndimage.minimum_filter1d(edge_scores, 2 * half + 1, axis=axis, mode="nearest")
+            prev = np.roll(edge_scores, 1, axis=axis)
+            if axis == 0:
+                prev[0] = np.inf
+            else:
+                prev[:, 0] = np.inf
+            cut = (edge_scores < -self.concave_threshold) & (edge_scores <= local_min) & (edge_scores < prev)
+            out.append(~cut)
         return out[1], out[0]
 
 
@@ -345,37 +355,6 @@ def convexity_scores(view: OrganizedView, axis: int, step: int) -> np.ndarray:
         score = term if score is None else score.__iadd__(term)
     with np.errstate(invalid="ignore", divide="ignore"):
         return score / np.sqrt(_sq_dist(xyz, sa, sb))
-
-
-@dataclasses.dataclass(frozen=True)
-class EdgeAwareComparator:
-    """Cut the graph at edge pixels: a pair connects only if neither pixel carries an edge bit in ``types``.
-
-    Parameters
-    ----------
-    edges : ndarray, shape (N,) or (H, W), optional
-        An edge image (bits :data:`EDGE_DEPTH`, :data:`EDGE_CONCAVE`, :data:`EDGE_RGB`) or a boolean mask; when
-        absent it is computed by :func:`organized_edges` with ``settings``.
-    types : int
-        Which edge bits cut.
-    settings : EdgeSettings
-        Thresholds for :func:`organized_edges` when ``edges`` is absent.
-    """
-
-    edges: np.ndarray | None = None
-    types: int = EDGE_DEPTH | EDGE_CONCAVE
-    settings: "EdgeSettings" = None
-
-    def connect(self, view: OrganizedView):
-        if self.edges is None:
-            edges = organized_edges(view, settings=self.settings or EdgeSettings())
-        else:
-            edges = np.asarray(self.edges)
-            if edges.size != view.frame.n:
-                raise InputError(f"edges must have {view.frame.n} entries, got {edges.size}")
-            edges = edges.reshape(view.shape)
-        cut = (edges & self.types) != 0 if edges.dtype != bool else edges
-        return tuple(~(a | b) for a, b in neighbour_pairs(cut))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -395,9 +374,40 @@ class EdgeSettings:
     """
 
     depth_discontinuity: float = 0.02
-    concave_threshold: float = 0.1
-    concave_step: int = 1
+    concave_threshold: float = 0.3
+    concave_step: int = 5
     rgb_threshold: float = 60.0
+
+
+@dataclasses.dataclass(frozen=True)
+class EdgeAwareComparator:
+    """Cut the graph at edge pixels: a pair connects only if neither pixel carries an edge bit in ``types``.
+
+    Parameters
+    ----------
+    edges : ndarray, shape (N,) or (H, W), optional
+        An edge image (bits :data:`EDGE_DEPTH`, :data:`EDGE_CONCAVE`, :data:`EDGE_RGB`) or a boolean mask; when
+        absent it is computed by :func:`organized_edges` with ``settings``.
+    types : int
+        Which edge bits cut.
+    settings : EdgeSettings
+        Thresholds for :func:`organized_edges` when ``edges`` is absent.
+    """
+
+    edges: np.ndarray | None = None
+    types: int = EDGE_DEPTH | EDGE_CONCAVE
+    settings: EdgeSettings | None = None
+
+    def connect(self, view: OrganizedView):
+        if self.edges is None:
+            edges = organized_edges(view, settings=self.settings or EdgeSettings())
+        else:
+            edges = np.asarray(self.edges)
+            if edges.size != view.frame.n:
+                raise InputError(f"edges must have {view.frame.n} entries, got {edges.size}")
+            edges = edges.reshape(view.shape)
+        cut = (edges & self.types) != 0 if edges.dtype != bool else edges
+        return tuple(~(a | b) for a, b in neighbour_pairs(cut))
 
 
 def organized_edges(frame_or_view: Frame | OrganizedView, *, settings: EdgeSettings | None = None,
@@ -571,10 +581,6 @@ def relabel_by_size(labels: np.ndarray, *, min_size: int = 1, max_size: int | No
     new[order] = np.arange(order.size, dtype=np.int32)
     out[sel] = new[flat[sel]]
     return out.reshape(np.shape(labels))
-
-
-Comparator = (EuclideanComparator | PlaneComparator | RGBComparator | LabelComparator | ConvexityComparator
-              | EdgeAwareComparator)
 
 
 def comparator_graph(view: OrganizedView, comparators: Sequence) -> tuple[np.ndarray, np.ndarray]:

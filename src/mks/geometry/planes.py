@@ -20,6 +20,7 @@ from mks.frame import Frame
 from mks.geometry._rows import column_mean
 from mks.geometry.organized import (OrganizedView, PlaneComparator, comparator_graph, connected_components,
                                     relabel_by_size)
+from mks.geometry.segments import label_moments
 
 
 @dataclasses.dataclass(frozen=True)
@@ -138,10 +139,10 @@ def fit_plane_lsq(points: np.ndarray, viewpoint: np.ndarray | None = None) -> tu
     p = np.asarray(points, dtype=np.float64)
     if len(p) < 3:
         raise InputError(f"a plane needs at least 3 points, got {len(p)}")
-    c = column_mean(p)
-    q = p - c
-    cov = np.array([[np.dot(q[:, i], q[:, j]) for j in range(3)] for i in range(3)]) / len(p)
-    evals, evecs = np.linalg.eigh(cov)
+    # One numba pass (no BLAS on strided columns, which is slow when the cores are busy).
+    _, cen, cov, _, _ = label_moments(p, np.zeros(len(p), dtype=np.int64), 1)
+    c = cen[0]
+    evals, evecs = np.linalg.eigh(cov[0])
     n = evecs[:, 0]
     vp = np.zeros(3) if viewpoint is None else np.asarray(viewpoint, dtype=np.float64)
     if n @ (vp - c) < 0:
@@ -194,7 +195,7 @@ def in_convex_polygon(points: np.ndarray, polygon: np.ndarray, normal: np.ndarra
         Vertices on the plane, in order.
     normal : ndarray, shape (3,)
     margin : float
-        Metres by which the polygon is grown (each edge moved outward).
+        Metres by which the polygon is grown: points within this distance of it count as inside.
 
     Returns
     -------
@@ -226,12 +227,21 @@ def in_convex_polygon(points: np.ndarray, polygon: np.ndarray, normal: np.ndarra
     e = b - a
     length = np.hypot(e[:, 0], e[:, 1])
     cross = e[:, 0] * (q[:, 1] - a[:, 1]) - e[:, 1] * (q[:, 0] - a[:, 0])
-    inside = cross >= -margin * length
+    inside = cross >= 0
     if margin > 0:
-        # Near a vertex the grown polygon is wider than the wedge's edge line: also accept points within
-        # ``margin`` of the nearest of the two vertices.
-        near = np.minimum(np.hypot(*(q - a).T), np.hypot(*(q - b).T)) <= margin
-        inside |= near
+        # Within ``margin`` of a convex polygon implies within ``margin`` of every edge line, so the band
+        # ``-margin <= signed distance < 0`` of the wedge's edge holds all candidates; for those the exact
+        # distance to the nearest edge segment decides.
+        band = np.flatnonzero(~inside & (cross >= -margin * length))
+        a0 = puv[None, :, :]
+        e0 = (np.roll(puv, -1, axis=0) - puv)[None, :, :]
+        ee = np.maximum((e0 * e0).sum(axis=2), 1e-300)
+        for lo_ in range(0, band.size, 4096):
+            sel = band[lo_:lo_ + 4096]
+            rel = q[sel][:, None, :] - a0
+            t = np.clip((rel * e0).sum(axis=2) / ee, 0.0, 1.0)
+            d2 = ((rel - t[..., None] * e0) ** 2).sum(axis=2).min(axis=1)
+            inside[sel] = d2 <= margin * margin
     out[idx] = inside
     return out
 
@@ -286,20 +296,8 @@ def with_normals(frame: Frame, normals: np.ndarray | None = None) -> tuple[Frame
 
 def _moments(pts: np.ndarray, labels: np.ndarray, n_labels: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per label: counts (L,), centroids (L, 3), covariances (L, 3, 3) of the points, in one pass."""
-    sel = labels >= 0
-    lab, p = labels[sel], pts[sel]
-    centre = column_mean(p) if len(p) else np.zeros(3)
-    q = p - centre
-    cnt = np.bincount(lab, minlength=n_labels).astype(np.float64)
-    s1 = np.stack([np.bincount(lab, weights=q[:, i], minlength=n_labels) for i in range(3)], axis=1)
-    s2 = np.empty((n_labels, 3, 3))
-    for i in range(3):
-        for j in range(i, 3):
-            s2[:, i, j] = s2[:, j, i] = np.bincount(lab, weights=q[:, i] * q[:, j], minlength=n_labels)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        mean = s1 / cnt[:, None]
-        cov = s2 / cnt[:, None, None] - mean[:, :, None] * mean[:, None, :]
-    return cnt, mean + centre, cov
+    cnt, cen, cov, _, _ = label_moments(pts, labels, n_labels)
+    return cnt, cen, cov
 
 
 def _models_from_moments(centroids, covs, origin) -> tuple[np.ndarray, np.ndarray]:

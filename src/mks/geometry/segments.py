@@ -8,10 +8,87 @@ Database (Richtsfeld et al. 2012) and of Trevor et al. (2013) do.
 from __future__ import annotations
 
 import dataclasses
+import warnings
 
+import numba
 import numpy as np
 
 from mks.errors import InputError
+
+
+@numba.njit(cache=True)
+def _label_moments(pts, labels, k, centre):
+    cnt = np.zeros(k)
+    s1 = np.zeros((k, 3))
+    s2 = np.zeros((k, 6))
+    lo = np.full((k, 3), np.inf)
+    hi = np.full((k, 3), -np.inf)
+    for i in range(pts.shape[0]):
+        lab = labels[i]
+        if lab < 0 or lab >= k:
+            continue
+        x = pts[i, 0] - centre[0]
+        y = pts[i, 1] - centre[1]
+        z = pts[i, 2] - centre[2]
+        if not (np.isfinite(x) and np.isfinite(y) and np.isfinite(z)):
+            continue
+        cnt[lab] += 1
+        s1[lab, 0] += x
+        s1[lab, 1] += y
+        s1[lab, 2] += z
+        s2[lab, 0] += x * x
+        s2[lab, 1] += x * y
+        s2[lab, 2] += x * z
+        s2[lab, 3] += y * y
+        s2[lab, 4] += y * z
+        s2[lab, 5] += z * z
+        for c in range(3):
+            v = pts[i, c]
+            if v < lo[lab, c]:
+                lo[lab, c] = v
+            if v > hi[lab, c]:
+                hi[lab, c] = v
+    return cnt, s1, s2, lo, hi
+
+
+def label_moments(points: np.ndarray, labels: np.ndarray, k: int):
+    """Per label ``0 .. k-1``, in one pass: counts, centroids, covariances and bounding boxes of the points.
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3)
+    labels : ndarray, shape (N,), int
+        Negative labels and non-finite points are ignored.
+    k : int
+
+    Returns
+    -------
+    count : ndarray (k,)
+    centroid : ndarray (k, 3)
+        NaN for empty labels.
+    covariance : ndarray (k, 3, 3)
+        Population covariance; NaN for empty labels.
+    lo, hi : ndarray (k, 3)
+        Bounding box corners (NaN for empty labels).
+    """
+    pts = np.ascontiguousarray(points, dtype=np.float64)
+    lab = np.ascontiguousarray(labels, dtype=np.int64)
+    # Moments about a point near the data keep the float64 sums accurate (UTM-sized coordinates).
+    sample = pts[np.flatnonzero(lab >= 0)[:: max(1, len(pts) // 1000)]]
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        centre = np.nan_to_num(np.nanmean(sample, axis=0)) if len(sample) else np.zeros(3)
+    cnt, s1, s2, lo, hi = _label_moments(pts, lab, int(k), centre)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = s1 / cnt[:, None]
+        m2 = s2 / cnt[:, None]
+    cov = np.empty((int(k), 3, 3))
+    for c, (i, j) in enumerate(((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))):
+        cov[:, i, j] = cov[:, j, i] = m2[:, c] - mean[:, i] * mean[:, j]
+    empty = cnt == 0
+    lo[empty] = np.nan
+    hi[empty] = np.nan
+    return cnt, mean + centre, cov, lo, hi
 
 
 @dataclasses.dataclass
@@ -89,25 +166,11 @@ def describe(points: np.ndarray, labels: np.ndarray, kinds: list[str], models: l
     k = len(kinds)
     if k == 0:
         return []
-    sel = (lab >= 0) & (lab < k)
-    l, p = lab[sel], pts[sel]
-    cnt = np.bincount(l, minlength=k)
-    sums = np.stack([np.bincount(l, weights=p[:, i], minlength=k) for i in range(3)], axis=1)
-    lo = np.full((k, 3), np.nan)
-    hi = np.full((k, 3), np.nan)
-    order = np.argsort(l, kind="stable")
-    present = np.flatnonzero(cnt)
-    starts = np.searchsorted(l[order], present)
-    if present.size:
-        ps = p[order]
-        lo[present] = np.minimum.reduceat(ps, starts, axis=0)
-        hi[present] = np.maximum.reduceat(ps, starts, axis=0)
+    cnt, cen, _, lo, hi = label_moments(pts, lab, k)
     out = []
     for i in range(k):
-        with np.errstate(invalid="ignore", divide="ignore"):
-            cen = sums[i] / cnt[i]
         model = None if models is None or models[i] is None else np.asarray(models[i], dtype=np.float64)
-        out.append(Segment(i, kinds[i], int(cnt[i]), cen, np.stack([lo[i], hi[i]]), model))
+        out.append(Segment(i, kinds[i], int(cnt[i]), cen[i], np.stack([lo[i], hi[i]]), model))
     return out
 
 

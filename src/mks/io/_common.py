@@ -60,6 +60,10 @@ def atomic_writer(path: str | os.PathLike, *, force: bool = False) -> Iterator:
     try:
         with os.fdopen(fd, "wb") as fh:
             yield fh
+        # mkstemp creates the file 0600; give it the mode a plain open() would (0666 less the umask).
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
         os.replace(tmp, out)
     except BaseException:
         with contextlib.suppress(OSError):

@@ -14,7 +14,7 @@ import zipfile
 
 import numpy as np
 
-from mks.errors import FormatError, InputError, MksError
+from mks.errors import FormatError, MksError
 from mks.frame import Frame
 from mks.io._common import atomic_writer, check_input_path
 from mks.schema import Schema

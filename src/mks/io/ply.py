@@ -14,7 +14,6 @@ shape, multi-component fields (written as ``name_0 .. name_{k-1}``) and non-stan
 """
 from __future__ import annotations
 
-
 import os
 import warnings
 from pathlib import Path
@@ -43,7 +42,8 @@ def _parse_ply(p: Path):
 
     with open(p, "rb") as fh:
         try:
-            ply = PlyData._parse_header(fh)  # plyfile's own header parser; the body is read below
+            # plyfile's own header parser (a private API of plyfile 1.x; every PLY test exercises it).
+            ply = PlyData._parse_header(fh)
         except Exception as exc:  # PlyHeaderParseError, and UnicodeDecodeError on binary junk
             line = getattr(exc, "line", None)
             where = f" (header line {line})" if line is not None else ""

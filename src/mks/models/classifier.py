@@ -47,7 +47,9 @@ class ShapeClassifier(ClassifierMixin, BaseEstimator):
     ----------
     descriptor : str
         ``"csh"`` (Complex Shape Histogram), ``"ppf"``, ``"esf"``, names joined by ``+``, or ``"precomputed"``
-        (``X`` is then an ``(n_samples, n_features)`` array of descriptor vectors).
+        (``X`` is then an ``(n_samples, n_features)`` array of descriptor vectors). The default, the point pair
+        feature histogram with a linear SVM, is the best configuration measured (``docs/classification.md``):
+        as good as CSH on the real box / cylinder segments, better on noisy, partial multi-class views.
     kernel : {"linear", "rbf"}
         SVM kernel: linear (the thesis) or Gaussian.
     C : float
@@ -72,7 +74,7 @@ class ShapeClassifier(ClassifierMixin, BaseEstimator):
         Length of the descriptor vector.
     """
 
-    def __init__(self, descriptor: str = "csh", kernel: str = "linear", C: float = 1.0, gamma="scale",
+    def __init__(self, descriptor: str = "ppf", kernel: str = "linear", C: float = 1.0, gamma="scale",
                  descriptor_params: Mapping | None = None, standardize: bool = True,
                  class_weight: str | None = "balanced"):
         self.descriptor = descriptor

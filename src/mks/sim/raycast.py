@@ -61,9 +61,13 @@ class RayCaster:
         The scene surface (metres). It is not copied; do not change it while the caster is in use.
     engine : {"auto", "embree", "open3d", "numpy"}
         ``"auto"`` picks Embree, or the brute-force numpy intersector when ``embreex`` cannot be imported.
+    robust : bool
+        Embree's robust (watertight) traversal. Off by default: it costs about 20 % more time, and without it
+        1 in 360,000 rays aimed exactly at a vertex or an edge slipped through a closed mesh (measured, see
+        ``docs/simulation.md``), which is far below any sensor's dropout rate.
     """
 
-    def __init__(self, mesh: trimesh.Trimesh, *, engine: str = "auto"):
+    def __init__(self, mesh: trimesh.Trimesh, *, engine: str = "auto", robust: bool = False):
         if engine not in ENGINES:
             raise ConfigError(f"ray-casting engine must be one of {', '.join(ENGINES)}, got {engine!r}")
         if len(mesh.faces) == 0:
@@ -80,7 +84,7 @@ class RayCaster:
             from embreex import rtcore_scene
             from embreex.mesh_construction import TriangleMesh
 
-            self._scene = rtcore_scene.EmbreeScene()
+            self._scene = rtcore_scene.EmbreeScene(robust=bool(robust))
             TriangleMesh(scene=self._scene, vertices=verts.astype(np.float32), indices=faces.astype(np.int32))
         elif engine == "open3d":
             try:

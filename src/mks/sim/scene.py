@@ -261,27 +261,25 @@ class Scene:
         d = d / np.sqrt(np.einsum("ij,ij->i", d, d))[:, None]
         hits = caster.cast(origins, d, max_range=max_range)
         hit = hits.hit
+        miss = ~hit
         o = np.asarray(origins, dtype=np.float64)
-        o = np.broadcast_to(o, d.shape) if o.shape == (3,) else o
-        n = len(d)
-        point = np.full((n, 3), np.nan)
-        normal = np.full((n, 3), np.nan)
-        rgb = np.zeros((n, 3), dtype=np.uint8)
-        cos_inc = np.zeros(n)
-        obj = np.full(n, NO_OBJECT, dtype=np.int32)
-        cls = np.full(n, NO_OBJECT, dtype=np.int32)
-        if hit.any():
-            f = hits.face[hit]
-            point[hit] = o[hit] + hits.t[hit, None] * d[hit]
-            nrm = self._face_normals[f]
-            c = -np.einsum("ij,ij->i", nrm, d[hit])
-            # planes are two-sided: turn every normal towards the viewer
-            nrm *= np.where(c < 0, -1.0, 1.0)[:, None]
-            normal[hit] = nrm
-            cos_inc[hit] = np.abs(c)
-            rgb[hit] = self._face_rgb[f]
-            obj[hit] = self._face_object[f]
-            cls[hit] = self._face_class[f]
+        self.mesh()
+        # gather with a valid face index everywhere, then blank the misses: faster than masked assignments
+        f = np.where(hit, hits.face, 0)
+        normal = self._face_normals[f]
+        c = -np.einsum("ij,ij->i", normal, d)
+        # planes are two-sided: turn every normal towards the viewer
+        normal *= np.where(c < 0, -1.0, 1.0)[:, None]
+        cos_inc = np.where(hit, np.abs(c), 0.0)
+        with np.errstate(invalid="ignore"):
+            point = o + np.where(hit, hits.t, 0.0)[:, None] * d
+        rgb = self._face_rgb[f]
+        obj = np.where(hit, self._face_object[f], NO_OBJECT).astype(np.int32, copy=False)
+        cls = np.where(hit, self._face_class[f], NO_OBJECT).astype(np.int32, copy=False)
+        if miss.any():
+            point[miss] = np.nan
+            normal[miss] = np.nan
+            rgb[miss] = 0
         return SceneHits(hits.t, hits.face, obj, cls, point, normal, rgb, cos_inc)
 
 

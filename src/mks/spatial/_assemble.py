@@ -2,7 +2,8 @@
 
 The union "j in N(i) or i in N(j)" needs, for each directed edge, a membership test in the other row. Rows are
 short (about m entries), so a linear scan per edge beats any sort of the whole edge list; that loop cannot be
-vectorised, hence numba.
+vectorised, hence numba. ``knn_distances`` fuses the gather, the distance and the sortedness test that numpy would
+do in three (Q, k, dim) temporaries.
 """
 from __future__ import annotations
 
@@ -19,43 +20,54 @@ def _contains(didx, a, b, value):
 
 
 @njit(cache=True)
-def union_degree(pos, dptr, didx):
-    """Degree of each row in the union graph. Row i's directed set is ``didx[dptr[pos[i]]:dptr[pos[i] + 1]]``."""
-    n = pos.shape[0]
+def union_degree(dptr, didx):
+    """Degree of each row in the union graph; row p's directed set is ``didx[dptr[p]:dptr[p + 1]]``.
+
+    Rows are numbered in a spatially coherent order, so that the rows a scan visits are close in memory.
+    """
+    n = dptr.shape[0] - 1
     deg = np.zeros(n, np.int64)
-    for i in range(n):
-        a = dptr[pos[i]]
-        b = dptr[pos[i] + 1]
-        deg[i] += b - a
+    for p in range(n):
+        a = dptr[p]
+        b = dptr[p + 1]
+        deg[p] += b - a
         for t in range(a, b):
-            j = didx[t]
-            if not _contains(didx, dptr[pos[j]], dptr[pos[j] + 1], i):
-                deg[j] += 1
+            q = didx[t]
+            if not _contains(didx, dptr[q], dptr[q + 1], p):
+                deg[q] += 1
     return deg
 
 
 @njit(cache=True)
-def union_fill(pos, dptr, didx, indptr, out):
-    """Fill ``out`` (the CSR indices of the union graph) and sort every row ascending."""
-    n = pos.shape[0]
+def union_fill(dptr, didx, indptr, out):
+    """Fill ``out`` (the CSR indices of the union graph, same row numbering)."""
+    n = dptr.shape[0] - 1
     cur = indptr[:-1].copy()
+    for p in range(n):
+        for t in range(dptr[p], dptr[p + 1]):
+            q = didx[t]
+            out[cur[p]] = q
+            cur[p] += 1
+            if not _contains(didx, dptr[q], dptr[q + 1], p):
+                out[cur[q]] = p
+                cur[q] += 1
+
+
+@njit(cache=True)
+def permute_rows(order, pos, indptr_loc, idx_loc, indptr, out):
+    """Rows back to input numbering: row i is local row ``pos[i]``, labels mapped by ``order``; rows sorted."""
+    n = pos.shape[0]
     for i in range(n):
-        a = dptr[pos[i]]
-        b = dptr[pos[i] + 1]
-        for t in range(a, b):
-            j = didx[t]
-            out[cur[i]] = j
-            cur[i] += 1
-            if not _contains(didx, dptr[pos[j]], dptr[pos[j] + 1], i):
-                out[cur[j]] = i
-                cur[j] += 1
-    for i in range(n):
-        lo = indptr[i]
-        hi = indptr[i + 1]
-        for s in range(lo + 1, hi):  # insertion sort: rows are short
+        p = pos[i]
+        a = indptr_loc[p]
+        o = indptr[i]
+        m = indptr_loc[p + 1] - a
+        for t in range(m):
+            out[o + t] = order[idx_loc[a + t]]
+        for s in range(o + 1, o + m):  # insertion sort: rows are short
             v = out[s]
             t = s - 1
-            while t >= lo and out[t] > v:
+            while t >= o and out[t] > v:
                 out[t + 1] = out[t]
                 t -= 1
             out[t + 1] = v

@@ -21,16 +21,18 @@ import math
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.spatial import cKDTree
 
 from mks.errors import InputError
 from mks.spatial.graph import _scale_vector, check_neighbors, check_threshold, out_sets, union_graph
-from mks.spatial.kdtree import CHUNK, KDIndex, as_points, exact_distances, sort_rows
+from mks.spatial.kdtree import CHUNK, REORDER_MIN, KDIndex, as_points, exact_distances, locality_order, sort_rows, \
+    widen
 
 __all__ = ["DynamicIndex", "DynamicProximityGraph"]
 
 
 class _Block:
-    __slots__ = ("ids", "index", "dead")
+    __slots__ = ("ids", "index", "dead", "_batch", "_mask", "_mask_dead")
 
     def __init__(self, ids: np.ndarray, points: np.ndarray, leafsize: int):
         self.ids = ids  # ascending, so the tree's ties-by-local-index are ties-by-id
@@ -38,6 +40,24 @@ class _Block:
         # cKDTree: its per-call cost is low, which single-point queries need.
         self.index = KDIndex(points, leafsize=leafsize, balanced=len(ids) >= 1 << 16, backend="scipy")
         self.dead = 0
+        self._batch = None
+        self._mask = None
+        self._mask_dead = -1
+
+    def batch_index(self, alive: np.ndarray):
+        """For big query batches on a big tree: a pykdtree index (built once) and the mask of dead points, so
+        that dead points cost nothing. ``(None, None)`` where pykdtree is missing."""
+        if self._batch is None:
+            try:
+                self._batch = KDIndex(self.index.points, backend="pykdtree")
+            except InputError:
+                self._batch = False
+        if self._batch is False:
+            return None, None
+        if self._mask_dead != self.dead:
+            self._mask = ~alive[self.ids]
+            self._mask_dead = self.dead
+        return self._batch, (self._mask if self.dead else None)
 
 
 class DynamicIndex:
@@ -248,7 +268,7 @@ class DynamicIndex:
                 blocks = [blocks[0], self._merged]
         return blocks
 
-    def knn(self, queries, k: int, *, upper_bound: float = math.inf, workers: int = 1
+    def knn(self, queries, k: int, *, upper_bound: float = math.inf, workers: int = 1, reorder: bool = True
             ) -> tuple[np.ndarray, np.ndarray]:
         """The k nearest live points of each query row, exactly; see :meth:`KDIndex.knn`. Returns (D, ids)."""
         Q = as_points(queries, name="queries", dim=self.dim)
@@ -257,22 +277,39 @@ class DynamicIndex:
         I = np.full((len(Q), k), -1, dtype=np.int64)
         if k <= 0 or len(Q) == 0 or self._n_alive == 0:
             return D, I
+        if reorder and len(Q) >= REORDER_MIN:  # same answers; consecutive queries then share tree nodes
+            order = locality_order(Q)
+            Q = Q[order]
+        else:
+            order = None
         blocks = self._blocks_by_size(len(Q))
         for s in range(0, len(Q), CHUNK):
             D[s:s + CHUNK], I[s:s + CHUNK] = self._knn_chunk(Q[s:s + CHUNK], k, float(upper_bound), blocks,
                                                              workers)
+        if order is not None:
+            D[order], I[order] = D.copy(), I.copy()
         return D, I
 
     def _knn_chunk(self, Q, k, upper_bound, blocks, workers):
         parts_D, parts_I = [], []
         ub = upper_bound
+        lim = None
+        qtree = None
         for b, blk in enumerate(blocks):
-            d, i = self._block_knn(blk, Q, k, ub, workers)
             if b == 0:
+                d, i = self._block_knn(blk, Q, k, ub, workers)
                 # The largest tree's k-th distances bound the answer: the other trees are searched only
                 # that far, which makes them cheap.
-                ub = min(upper_bound, float(d[:, k - 1].max()))
+                lim = np.minimum(d[:, k - 1], upper_bound)
+                ub = min(upper_bound, float(lim.max()))
+            elif len(Q) >= REORDER_MIN and math.isfinite(ub):
+                # Many queries, a small tree: one dual-tree join finds all (query, point) pairs within the
+                # bound, instead of paying a tree query per row.
+                if qtree is None:
+                    qtree = cKDTree(Q)
+                d, i = self._join(qtree, Q, blk, lim, ub)
             else:
+                d, i = self._block_knn(blk, Q, k, ub, workers)
                 used = (i >= 0).any(axis=0)
                 d, i = d[:, used], i[:, used]
             parts_D.append(d)
@@ -282,8 +319,34 @@ class DynamicIndex:
         D, I = sort_rows(np.concatenate(parts_D, axis=1), np.concatenate(parts_I, axis=1))
         return D[:, :k].copy(), I[:, :k].copy()
 
+    def _join(self, qtree, Q, blk, lim, ub):
+        """Live points of ``blk`` within ``lim[q]`` of each query row q, padded to a (Q, width) array."""
+        pairs = qtree.sparse_distance_matrix(blk.index.tree, float(widen(ub)), output_type="ndarray")
+        rows = pairs["i"].astype(np.int64)
+        g = blk.ids[pairs["j"]]
+        diff = self._X[g] - Q[rows]
+        d = np.sqrt((diff * diff).sum(axis=-1))
+        keep = self._alive[g] & (d <= lim[rows])
+        rows, g, d = rows[keep], g[keep], d[keep]
+        counts = np.bincount(rows, minlength=len(Q))
+        width = int(counts.max()) if counts.size else 0
+        D = np.full((len(Q), width), np.inf)
+        I = np.full((len(Q), width), -1, dtype=np.int64)
+        if width:
+            order = np.argsort(rows, kind="stable")
+            rows, g, d = rows[order], g[order], d[order]
+            col = np.arange(len(rows)) - np.repeat(np.cumsum(counts) - counts, counts)
+            D[rows, col] = d
+            I[rows, col] = g
+        return D, I
+
     def _block_knn(self, blk, Q, k, ub, workers):
         size = len(blk.ids)
+        if len(Q) >= 4096 and size >= 1 << 16:
+            index, mask = blk.batch_index(self._alive)
+            if index is not None:
+                d, i = index.knn(Q, k, upper_bound=ub, workers=workers, mask=mask, reorder=False)
+                return d, np.where(i >= 0, blk.ids[np.maximum(i, 0)], -1)
         # Over-fetch by the expected number of dead points; rows that still fall short are asked again.
         slack = 0 if blk.dead == 0 else int(math.ceil(k * blk.dead / max(size - blk.dead, 1))) + 1
         kb = min(size, k + slack)
@@ -291,7 +354,7 @@ class DynamicIndex:
         outI = np.full((len(Q), k), -1, dtype=np.int64)
         pending = np.arange(len(Q))
         while pending.size:
-            d, i = blk.index.knn(Q[pending], kb, upper_bound=ub, workers=workers)
+            d, i = blk.index.knn(Q[pending], kb, upper_bound=ub, workers=workers, reorder=False)
             g = np.where(i >= 0, blk.ids[np.maximum(i, 0)], -1)
             live = (g >= 0) & self._alive[np.maximum(g, 0)]
             if not live.all():

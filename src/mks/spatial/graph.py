@@ -82,8 +82,8 @@ def _scale_vector(scale, k: int) -> np.ndarray | None:
 
 
 # ------------------------------------------------------------------------------------------ out-sets
-def out_sets(index, queries: np.ndarray, self_ids: np.ndarray, m: float, T: float, *, workers: int = 1
-             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def out_sets(index, queries: np.ndarray, self_ids: np.ndarray, m: float, T: float, *, workers: int = 1,
+             ordered: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """For each query row (an indexed point ``self_ids[q]``), the ids j != self with ``d <= min(r_m, T)``.
 
     ``index`` is any object with exact ``knn(Q, k, upper_bound=)`` and ``radius(Q, r)`` methods
@@ -107,7 +107,7 @@ def out_sets(index, queries: np.ndarray, self_ids: np.ndarray, m: float, T: floa
         keep = ids != self_ids[rows]
         return np.bincount(rows[keep], minlength=q).astype(np.int64), ids[keep], r
     k = int(m) + 2
-    D, I = index.knn(queries, k, upper_bound=T, workers=workers)
+    D, I = index.knn(queries, k, upper_bound=T, workers=workers, reorder=not ordered)
     # The (m+1)-th smallest distance counting the point itself (at 0) is the m-th smallest to another point,
     # whichever of several duplicates the index returned first.
     r = np.minimum(D[:, k - 2], T)
@@ -140,7 +140,8 @@ def proximity_graph(X, *, m=12, threshold: float = math.inf, scale=None, workers
         Key vectors (any units; divided by ``scale``). Rows with NaN or inf are left out (isolated nodes)
         with an :class:`ExcludedRowsWarning`.
     m : int or inf
-        Number of nearest neighbours (ties at the m-th distance all included). ``inf``: radius graph.
+        Number of nearest neighbours (ties at the m-th distance all included). ``inf``: radius graph (with
+        ``threshold=inf`` too, the complete graph: N^2 edges).
     threshold : float
         Distance threshold T >= 0 on scaled distances; ``inf``: no threshold.
     scale : float or array_like, shape (k,), optional
@@ -204,7 +205,7 @@ def _graph_of_points(P: np.ndarray, m: float, T: float, workers: int, backend: s
     chunks = []
     for s in range(0, n, CHUNK):
         sel = order[s:s + CHUNK]
-        c, ids, _ = out_sets(index, P[sel], sel, m, T, workers=workers)
+        c, ids, _ = out_sets(index, P[sel], sel, m, T, workers=workers, ordered=True)
         counts[s:s + len(sel)] = c
         chunks.append(ids.astype(itype))
     didx = np.concatenate(chunks) if chunks else np.empty(0, itype)
@@ -227,19 +228,30 @@ def union_graph(P: np.ndarray, order: np.ndarray, counts: np.ndarray, didx: np.n
         The sets, concatenated (row numbers, no self, no repeats).
     """
     n = len(P)
+    order = np.asarray(order, dtype=np.int64)
     pos = np.empty(n, dtype=np.int64)
     pos[order] = np.arange(n)
+    itype = np.int32 if n < 2**31 - 1 else np.int64
+    # Work in the storage (locality) numbering: a row's neighbours are then stored nearby, which keeps the
+    # membership scans in cache; map back to input numbering once at the end.
+    local = pos[didx].astype(itype)
+    del didx
     dptr = np.zeros(n + 1, dtype=np.int64)
     np.cumsum(counts, out=dptr[1:])
-    deg = _assemble.union_degree(pos, dptr, didx)
+    deg = _assemble.union_degree(dptr, local)
     nnz = int(deg.sum())
     ptype = np.int32 if max(nnz, n) < 2**31 - 1 else np.int64
+    indptr_loc = np.zeros(n + 1, dtype=ptype)
+    np.cumsum(deg, out=indptr_loc[1:])
+    idx_loc = np.empty(nnz, dtype=ptype)
+    _assemble.union_fill(dptr, local.astype(ptype, copy=False), indptr_loc, idx_loc)
+    del local, dptr
     indptr = np.zeros(n + 1, dtype=ptype)
-    np.cumsum(deg, out=indptr[1:])
+    np.cumsum(deg[pos], out=indptr[1:])
     del deg
     indices = np.empty(nnz, dtype=ptype)
-    _assemble.union_fill(pos, dptr, didx.astype(ptype, copy=False), indptr, indices)
-    del didx, dptr
+    _assemble.permute_rows(order, pos, indptr_loc, idx_loc, indptr, indices)
+    del idx_loc, indptr_loc
     data = _edge_distances(P, indptr, indices)
     return _csr(data, indices, indptr, n)
 

@@ -23,6 +23,8 @@ SLACK = 1e-9
 TINY = 1e-100
 #: Query rows are processed in chunks of this many, to bound temporary memory.
 CHUNK = 1 << 15
+#: Query batches at least this large are issued in locality order.
+REORDER_MIN = 4096
 
 
 @contextlib.contextmanager
@@ -198,16 +200,16 @@ class KDIndex:
         """A cache-friendly query order of the rows (see :func:`locality_order`)."""
         return locality_order(self.points)
 
-    def _query(self, Q, kq, ub, workers):
+    def _query(self, Q, kq, ub, workers, mask=None):
         if self._pyk is not None:
-            _, idx = self._pyk.query(Q, k=kq, distance_upper_bound=None if math.isinf(ub) else ub)
+            _, idx = self._pyk.query(Q, k=kq, distance_upper_bound=None if math.isinf(ub) else ub, mask=mask)
         else:
             _, idx = self._ckd.query(Q, kq, distance_upper_bound=ub, workers=workers)
         return idx
 
     # ------------------------------------------------------------------------------------------ k-NN
-    def knn(self, queries, k: int, *, upper_bound: float = math.inf, workers: int = 1
-            ) -> tuple[np.ndarray, np.ndarray]:
+    def knn(self, queries, k: int, *, upper_bound: float = math.inf, workers: int = 1, mask=None,
+            reorder: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """The k nearest indexed points of each query row, exactly.
 
         Parameters
@@ -219,6 +221,11 @@ class KDIndex:
             Only points at distance <= upper_bound are returned.
         workers : int
             Threads for the tree query (-1: all cores).
+        mask : ndarray of bool, shape (N,), optional
+            Points to ignore (pykdtree backend only).
+        reorder : bool
+            Issue a large batch of queries in :func:`locality_order` (same answers, several times faster on
+            shuffled queries).
 
         Returns
         -------
@@ -231,24 +238,35 @@ class KDIndex:
         k = int(k)
         D = np.full((len(Q), k), np.inf)
         I = np.full((len(Q), k), -1, dtype=np.int64)
+        if mask is not None and self._pyk is None:
+            raise InputError("knn(mask=...) needs the pykdtree backend")
         if self.n == 0 or k <= 0 or len(Q) == 0:
+            return D, I
+        if reorder and len(Q) >= REORDER_MIN:
+            order = locality_order(Q)
+            D[order], I[order] = self.knn(Q[order], k, upper_bound=upper_bound, workers=workers, mask=mask,
+                                          reorder=False)
             return D, I
         with _threads(workers if self._pyk is not None else None):
             for s in range(0, len(Q), CHUNK):
-                D[s:s + CHUNK], I[s:s + CHUNK] = self._knn_chunk(Q[s:s + CHUNK], k, float(upper_bound), workers)
+                D[s:s + CHUNK], I[s:s + CHUNK] = self._knn_chunk(Q[s:s + CHUNK], k, float(upper_bound), workers,
+                                                                 mask)
         return D, I
 
-    def _knn_chunk(self, Q, k, upper_bound, workers):
-        n = self.n
+    def _knn_chunk(self, Q, k, upper_bound, workers, mask=None):
+        # With a mask, the candidate pool is the unmasked points: "all returned" means all of those.
+        n = self.n if mask is None else int(self.n - np.count_nonzero(mask))
+        if n == 0:
+            return np.full((len(Q), k), np.inf), np.full((len(Q), k), -1, dtype=np.int64)
         outD = np.empty((len(Q), k))
         outI = np.empty((len(Q), k), dtype=np.int64)
         pending = np.arange(len(Q))
         kq = min(k + 1, n)
         ub = float(widen(upper_bound))
         while pending.size:
-            idx = self._query(Q[pending], kq, ub, workers)
+            idx = self._query(Q[pending], kq, ub, workers, mask)
             idx = np.asarray(idx, dtype=np.int64).reshape(len(pending), kq)
-            idx[idx >= n] = -1
+            idx[idx >= self.n] = -1
             if self.dim < 8:
                 D = np.empty(idx.shape)
                 need = np.flatnonzero(_assemble.knn_distances(self.points, Q[pending], idx, D))

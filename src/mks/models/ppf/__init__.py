@@ -6,8 +6,8 @@ their status before commercial use.
 from mks.models.ppf.detector import Detection, DetectionResult, MatchSettings, PPFDetector, scene_viewpoint
 from mks.models.ppf.feature import local_frames, planar_angles, point_pair_features, quantize_features
 from mks.models.ppf.model import ModelSettings, PPFModel
-from mks.models.ppf.sampling import model_diameter, voxel_subsample
+from mks.models.ppf.sampling import voxel_subsample
 
 __all__ = ["Detection", "DetectionResult", "MatchSettings", "ModelSettings", "PPFDetector", "PPFModel",
-           "local_frames", "model_diameter", "planar_angles", "point_pair_features", "quantize_features",
+           "local_frames", "planar_angles", "point_pair_features", "quantize_features",
            "scene_viewpoint", "voxel_subsample"]

@@ -32,17 +32,27 @@ class OrientedCloud:
 
 
 def view_direction(points: np.ndarray, normals: np.ndarray) -> np.ndarray | None:
-    """The direction a single-view cloud was seen from, or None when the normals disagree (a full model).
+    """The direction a single-view cloud was seen from, or None when it has none (a full model).
 
-    Each normal is first turned away from the centroid (the centroid of a view lies behind its surface); the
-    normalized mean of those is the view direction when its length shows that most normals agree (> 0.3).
+    Each normal is first turned away from the centroid (the centroid of a view of an object lies behind its
+    surface); the normalized mean of those is the view direction when it is longer than 0.3, that is when most
+    normals agree. A view dominated by one plane (a table) is ambiguous to that test; when the normals' scatter
+    matrix has a dominant axis (eigenvalue > 0.7) the direction is that axis, on the side where the normals,
+    made consistent with it, point away from the centroid.
     """
     c = points.mean(axis=0)
     s = np.sign(np.einsum("ij,ij->i", points - c, normals))
     s[s == 0] = 1.0
     mean = (normals * s[:, None]).mean(axis=0)
     length = float(np.linalg.norm(mean))
-    return mean / length if length > 0.3 else None
+    if length > 0.3:
+        return mean / length
+    evals, evecs = np.linalg.eigh(normals.T @ normals / max(len(normals), 1))
+    if evals[-1] < 0.7:
+        return None
+    axis = evecs[:, -1]
+    consistent = normals * np.where(normals @ axis < 0, -1.0, 1.0)[:, None]
+    return axis if np.einsum("ij,ij->", points - c, consistent) >= 0 else -axis
 
 
 def orient_normals(points: np.ndarray, normals: np.ndarray,

@@ -19,6 +19,7 @@ from mks.models.ppf.cloud import prepare_cloud
 from mks.models.ppf.feature import local_frames, pose_from_alignment
 from mks.models.ppf.model import ModelSettings, PPFModel
 from mks.models.ppf.verify import suppress, verify_pose, visible_mask
+from mks.transform import transform_points, transform_vectors
 from mks.models.ppf.kernels import greedy_clusters, grid_index, vote
 
 
@@ -182,6 +183,15 @@ class PPFDetector:
         Sampling and hashing, used by :meth:`fit` (a loaded model keeps its own).
     match_settings : MatchSettings
         Voting, clustering, refinement and verification.
+
+    Attributes
+    ----------
+    model_ : PPFModel
+        The trained model (after :meth:`fit`).
+    train_seconds_ : float
+        Time :meth:`fit` took.
+    vote_counts_ : dict
+        Of the last :meth:`detect`: scene pairs that voted, non-empty table lookups and model pairs retrieved.
     """
 
     def __init__(self, model_settings: ModelSettings | None = None, match_settings: MatchSettings | None = None):
@@ -189,6 +199,7 @@ class PPFDetector:
         self.match_settings = match_settings or MatchSettings()
         self.model_: PPFModel | None = None
         self.train_seconds_ = 0.0
+        self.vote_counts_: dict[str, int] = {}
 
     # ------------------------------------------------------------------------------------------ training
     def fit(self, model, *, scale: float = 1.0, viewpoint="auto", orient_normals: bool = True) -> "PPFDetector":
@@ -347,30 +358,47 @@ class PPFDetector:
         order = [i for i in np.argsort([-c.score for c in coarse], kind="stable")[: ms.refine]
                  if coarse[i].score >= 0.5 * s_min]
         extent = float(np.linalg.norm(model.points - model.centroid, axis=1).max())
+
+        def refine(T, visible, distance):
+            centre = T[:3, :3] @ model.centroid + T[:3, 3]
+            near = tree.query_ball_point(centre, extent + 3 * step)
+            if len(near) < 6:
+                return T
+            src = model.points[visible] if visible.sum() >= 6 else model.points
+            res = icp(src, cloud.dense_points[near], target_normals=cloud.dense_normals[near], T_init=T,
+                      method="point_to_plane", max_iterations=ms.icp_iterations,
+                      max_correspondence_distance=distance, trim_fraction=1.0, tolerance=1e-3 * step, workers=1)
+            return res.T_target_source if res.inlier_count >= 6 else T
+
+        # Stage 1: every candidate, ICP with a wide correspondence distance, then suppression.
         results: list[tuple[np.ndarray, object, int]] = []
+        rot_cos = 1.0 + 2.0 * math.cos(math.radians(min(2.0 * ms.cluster_rotation_deg, 180.0)))
         for i in order:
             T = poses[i]
             centre = T[:3, :3] @ model.centroid + T[:3, 3]
-            near = tree.query_ball_point(centre, extent + 3 * step)
-            if len(near) >= 6:
-                tgt, tgt_n = cloud.dense_points[near], cloud.dense_normals[near]
-                vis = coarse[i].visible
-                src = model.points[vis] if vis.sum() >= 6 else model.points
-                for dist in (2.0 * step, eps):
-                    res = icp(src, tgt, target_normals=tgt_n, T_init=T, method="point_to_plane",
-                              max_iterations=ms.icp_iterations, max_correspondence_distance=dist,
-                              trim_fraction=1.0, tolerance=1e-3 * step, workers=1)
-                    if res.inlier_count >= 6:
-                        T = res.T_target_source
+            # A candidate next to one already refined would converge to the same pose: skip its ICP.
+            if any(np.linalg.norm(centre - (R[:3, :3] @ model.centroid + R[:3, 3])) < 2 * ms.cluster_translation
+                   * model.diameter and np.trace(R[:3, :3].T @ T[:3, :3]) >= rot_cos for R, _, _ in results):
+                continue
+            T = refine(T, coarse[i].visible, 2.0 * step)
             results.append((T, check(T, "dense"), int(votes[i])))
         if not results:
             return []
-        scores = np.array([r[1].score for r in results])
-        kept = suppress(scores, [r[1].scene_inliers for r in results], len(cloud.dense_points),
-                        max_overlap=ms.max_overlap)
-        found = [Detection(results[i][0], results[i][1].score, results[i][1].inlier_fraction, results[i][2])
-                 for i in kept if results[i][1].score >= s_min]
+        kept = suppress(np.array([r[1].score for r in results]), [r[1].scene_inliers for r in results],
+                        len(cloud.dense_points), max_overlap=ms.max_overlap)
+        # Stage 2: the survivors that may pass, ICP at the inlier distance, scored again.
+        found = []
+        for i in kept:
+            T, ver, v = results[i]
+            if ver.score < 0.8 * s_min or len(found) >= k_max:
+                continue
+            T = refine(T, visible_mask(transform_points(T, model.points), transform_vectors(T, model.normals),
+                                       vp, step) if vp is not None else np.ones(len(model.points), bool), eps)
+            ver = check(T, "dense")
+            if ver.score >= s_min:
+                found.append(Detection(T, ver.score, ver.inlier_fraction, v))
+        found.sort(key=lambda d: -d.score)
         return found[:k_max]
 
 
-__all__ = ["Detection", "DetectionResult", "MatchSettings", "PPFDetector", "scene_viewpoint", "visible_mask"]
+__all__ = ["Detection", "DetectionResult", "MatchSettings", "PPFDetector", "scene_viewpoint"]

@@ -11,7 +11,7 @@ import numpy as np
 
 from mks.errors import ConfigError, FormatError, InputError
 from mks.models.ppf.cloud import OrientedCloud, prepare_cloud
-from mks.models.ppf.sampling import model_diameter
+from mks.models.descriptors import segment_extent
 from mks.models.ppf.table import PairTable, build_pair_table
 from mks.models.ppf.verify import view_coverage
 
@@ -39,6 +39,8 @@ class ModelSettings:
         PCA radius for estimated normals, relative to the sampling step.
     mesh_samples_per_voxel : float
         Surface samples drawn from a mesh per dense voxel area.
+    max_bin_pairs : int
+        At most this many model pairs per feature key (see :func:`build_pair_table`).
     """
 
     sampling_step: float = 0.05
@@ -48,6 +50,7 @@ class ModelSettings:
     dense_fraction: float = 0.5
     normal_radius: float = 1.0
     mesh_samples_per_voxel: float = 4.0
+    max_bin_pairs: int = 256
 
     def __post_init__(self):
         if not 0 < self.sampling_step <= 0.5:
@@ -62,6 +65,8 @@ class ModelSettings:
             raise ConfigError(f"dense_fraction must be in (0, 1], got {self.dense_fraction}")
         if not self.normal_radius > 0:
             raise ConfigError(f"normal_radius must be positive, got {self.normal_radius}")
+        if int(self.max_bin_pairs) != self.max_bin_pairs or self.max_bin_pairs < 1:
+            raise ConfigError(f"max_bin_pairs must be a positive integer, got {self.max_bin_pairs}")
         if not self.mesh_samples_per_voxel > 0:
             raise ConfigError(f"mesh_samples_per_voxel must be positive, got {self.mesh_samples_per_voxel}")
 
@@ -111,7 +116,8 @@ class PPFModel:
         table = build_pair_table(cloud.points, cloud.normals, distance_step=step,
                                  distance_bins=int(np.floor(1.0 / settings.sampling_step)) + 1,
                                  angle_bins=settings.angle_bins,
-                                 min_normal_angle=np.radians(settings.min_normal_angle_deg))
+                                 min_normal_angle=np.radians(settings.min_normal_angle_deg),
+                                 max_bin_pairs=int(settings.max_bin_pairs))
         coverage = view_coverage(cloud.dense_points, cloud.dense_normals, step)
         return cls(cloud.points, cloud.normals, cloud.dense_points, cloud.dense_normals, float(diameter), coverage,
                    table, settings)
@@ -128,7 +134,7 @@ class PPFModel:
         finite = p[np.isfinite(p).all(axis=1)]
         if len(finite) < 10:
             raise InputError(f"a model needs at least 10 finite points, got {len(finite)}")
-        diameter = model_diameter(finite)
+        diameter = segment_extent(finite)
         if not diameter > 0:
             raise InputError("the model points all coincide: its diameter is 0")
         step = settings.sampling_step * diameter
@@ -144,7 +150,7 @@ class PPFModel:
         vertices = np.asarray(getattr(mesh, "vertices", np.zeros((0, 3))), dtype=np.float64)
         if len(vertices) < 3 or len(getattr(mesh, "faces", ())) == 0:
             raise InputError("the model mesh has no triangles")
-        diameter = model_diameter(vertices)
+        diameter = segment_extent(vertices)
         step = settings.sampling_step * diameter
         dense = step * settings.dense_fraction
         n = int(np.clip(settings.mesh_samples_per_voxel * float(mesh.area) / dense ** 2, 2000, 500_000))

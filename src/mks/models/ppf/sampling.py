@@ -1,4 +1,4 @@
-"""Subsampling for point pair features: voxel centroids that keep distinct normals apart, and the model diameter.
+"""Subsampling for point pair features: voxel centroids that keep distinct normals apart.
 
 Drost et al. subsample model and scene so that points are about ``tau_d * diameter`` apart. A plain voxel grid
 averages the two faces meeting at an edge into one point with a meaningless normal; following Vidal et al. (2018),
@@ -8,23 +8,9 @@ from __future__ import annotations
 
 import numba
 import numpy as np
-from scipy.spatial import ConvexHull, QhullError
-from scipy.spatial.distance import pdist
 
 from mks.errors import InputError
-
-
-def model_diameter(points: np.ndarray) -> float:
-    """Largest distance between two points, metres (exact: the maximum over the convex hull's vertices)."""
-    p = np.asarray(points, dtype=np.float64)
-    if p.ndim != 2 or p.shape[1] != 3 or len(p) < 2:
-        raise InputError(f"the diameter needs at least 2 points of shape (N, 3), got {p.shape}")
-    try:
-        cand = p[ConvexHull(p).vertices]
-    except (QhullError, ValueError):  # flat or degenerate: fall back to the extreme points along each axis pair
-        cand = p[np.unique(np.concatenate([np.argmin(p @ v, axis=0) for v in (np.eye(3), -np.eye(3))]))]
-        cand = np.concatenate([cand, p[:: max(1, len(p) // 2000)]])
-    return float(pdist(cand).max()) if len(cand) > 1 else 0.0
+from mks.geometry.filters import voxel_keys
 
 
 def voxel_subsample(points: np.ndarray, normals: np.ndarray | None, step: float, *,
@@ -34,7 +20,7 @@ def voxel_subsample(points: np.ndarray, normals: np.ndarray | None, step: float,
     Parameters
     ----------
     points : ndarray, shape (N, 3)
-        Finite points, metres.
+        Finite points, metres (voxels as :func:`mks.geometry.filters.voxel_keys` numbers them).
     normals : ndarray, shape (N, 3) or None
         Unit normals; without them each voxel gives its centroid.
     step : float
@@ -46,7 +32,7 @@ def voxel_subsample(points: np.ndarray, normals: np.ndarray | None, step: float,
     Returns
     -------
     points : ndarray, shape (M, 3)
-        Cluster centroids, in voxel order.
+        Cluster centroids, voxels in order of their first point.
     normals : ndarray, shape (M, 3) or None
         Normalized mean normal of each cluster.
     """
@@ -55,13 +41,13 @@ def voxel_subsample(points: np.ndarray, normals: np.ndarray | None, step: float,
         raise InputError(f"points must have shape (N, 3), got {p.shape}")
     if not step > 0:
         raise InputError(f"voxel step must be positive, got {step}")
+    if not np.isfinite(p).all():
+        raise InputError("voxel_subsample needs finite points; drop NaN rows first")
     if len(p) == 0:
         return p.copy(), (None if normals is None else np.zeros((0, 3)))
-    cell = np.floor((p - p.min(axis=0)) / step).astype(np.int64)
-    dims = cell.max(axis=0) + 1
-    key = (cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2]
-    order = np.argsort(key, kind="stable")
-    skey = key[order]
+    inverse, _ = voxel_keys(p, step)
+    order = np.argsort(inverse, kind="stable")
+    skey = inverse[order]
     starts = np.flatnonzero(np.r_[True, skey[1:] != skey[:-1]])
     if normals is None:
         counts = np.diff(np.r_[starts, len(p)])

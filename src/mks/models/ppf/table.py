@@ -96,7 +96,7 @@ def _n_keys(distance_bins: int, angle_bins: int) -> int:
 
 
 def build_pair_table(points: np.ndarray, normals: np.ndarray, *, distance_step: float, distance_bins: int,
-                     angle_bins: int, min_normal_angle: float = 0.0) -> PairTable:
+                     angle_bins: int, min_normal_angle: float = 0.0, max_bin_pairs: int | None = None) -> PairTable:
     """Hash every ordered pair of model points by its quantized feature.
 
     Parameters
@@ -110,6 +110,10 @@ def build_pair_table(points: np.ndarray, normals: np.ndarray, *, distance_step: 
     min_normal_angle : float
         Pairs whose normals are closer than this (radians) are not stored: pairs on one plane are frequent and
         say little, and the scene drops the same pairs before voting.
+    max_bin_pairs : int, optional
+        Keep at most this many pairs per key, evenly spread over the bin (and so over reference points). On
+        exactly planar CAD faces one key can hold thousands of pairs; each scene pair that hits it would spread
+        that many nearly uninformative votes, and voting time would follow.
     """
     p = np.asarray(points, dtype=np.float64)
     n = np.asarray(normals, dtype=np.float64)
@@ -121,8 +125,16 @@ def build_pair_table(points: np.ndarray, normals: np.ndarray, *, distance_step: 
     if len(key) == 0:
         raise InputError("the model has no point pair with distinct normals: it is flat or too small")
     order = np.argsort(key, kind="stable")
-    key = key[order]
+    key, ref, phi = key[order], ref[order], phi[order]
     first = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+    counts = np.diff(np.r_[first, len(key)])
+    if max_bin_pairs is not None and counts.max() > max_bin_pairs:
+        keep = np.ones(len(key), dtype=bool)
+        for s in np.flatnonzero(counts > max_bin_pairs):
+            c = counts[s]
+            keep[first[s]:first[s] + c] = False
+            keep[first[s] + (np.arange(max_bin_pairs) * c) // max_bin_pairs] = True
+        key, ref, phi = key[keep], ref[keep], phi[keep]
+        first = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
     offsets = np.r_[first, len(key)].astype(np.int64)
-    return PairTable(key[first], offsets, ref[order], phi[order], float(distance_step), int(distance_bins),
-                     int(angle_bins))
+    return PairTable(key[first], offsets, ref, phi, float(distance_step), int(distance_bins), int(angle_bins))

@@ -9,17 +9,19 @@ from scipy.spatial import cKDTree
 from mks.transform import transform_points, transform_vectors
 
 
-def visible_mask(points: np.ndarray, normals: np.ndarray, viewpoint: np.ndarray, step: float) -> np.ndarray:
+def visible_mask(points: np.ndarray, normals: np.ndarray, viewpoint: np.ndarray, step: float, *,
+                 max_incidence_deg: float = 75.0) -> np.ndarray:
     """Model points that a sensor at ``viewpoint`` can see, shape (N,) bool.
 
-    A point is visible when it faces the sensor (``n . (o - p) > 0``) and no other facing point lies in front of
+    A point is visible when it faces the sensor at an incidence below ``max_incidence_deg`` (range sensors
+    return little from grazing surfaces, so those points are not expected) and no other facing point lies in front of
     it along nearly the same ray: rays are binned by direction (bins of 1.5 ``step`` at the median range) and a
     point is occluded when it lies behind the nearest point of its bin by more than ``step`` plus the depth its
     own surface spans across a bin (a z-buffer on the point samples that tolerates oblique surfaces).
     """
     ray = points - viewpoint
     rng = np.linalg.norm(ray, axis=1)
-    facing = np.einsum("ij,ij->i", normals, -ray) > 0
+    facing = np.einsum("ij,ij->i", normals, -ray) > np.cos(np.radians(max_incidence_deg)) * rng
     idx = np.flatnonzero(facing & (rng > 0))
     if len(idx) == 0:
         return facing
@@ -54,7 +56,7 @@ def sphere_directions(n: int) -> np.ndarray:
     return np.column_stack([r * np.cos(phi), r * np.sin(phi), z])
 
 
-def view_coverage(points: np.ndarray, normals: np.ndarray, step: float, *, n_views: int = 60) -> float:
+def view_coverage(points: np.ndarray, normals: np.ndarray, step: float, *, n_views: int = 40) -> float:
     """Largest fraction of the model points visible from one far viewpoint, over ``n_views`` directions.
 
     A full mesh shows about half of itself to any sensor, a model cut from one view nearly all of itself; the

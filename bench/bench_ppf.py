@@ -1,0 +1,186 @@
+"""PPF detection and 6-D pose: mks against OpenCV's ``cv2.ppf_match_3d.PPF3DDetector`` on the same cases.
+
+Cases, with ground truth from ``../shared/data`` (README there):
+
+- ``milk``: PCL's milk-carton model (13,704 points) in its 640x480 organized Kinect scene (307,200 points,
+  241,407 finite); the pose is the identity. ``milk_moved``: the scene moved by a seeded random rigid transform.
+- ``bun0_bun4``: PCL's two small bunny scans (397 and 361 points) and its registration pose.
+- ``bun000``, ``bun045``: the Stanford range scans (40k points) against the reconstructed mesh (bun_zipper_res2),
+  poses from bun.conf (p_mesh = R(q)^T p_scan + t).
+
+Success: rotation error < 5 degrees and centroid error < 5 % of the model diameter.
+
+The timed unit is the whole pipeline on one case: train + match + refine (ICP and verification), from clouds in
+memory. Both libraries get the same inputs: OpenCV needs oriented normals for model and scene, and gets the ones
+mks computes (the model's dense level, the scene's dense level), which leaves normal estimation out of its time
+and in mks's. OpenCV runs with Drost's defaults (sampling and distance step 0.05, 30 angles, every 5th scene
+point a reference), then its ICP (100 iterations, 8 levels) on its 5 best poses; its best is the refined pose
+with the most votes (the notes also say whether any of the 5 was correct). OpenCV runs once per case in a
+subprocess capped at ``OPENCV_LIMIT_S`` seconds (its trainer is slow on big models); mks is timed as a median of
+repeated runs.
+"""
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from bench.harness import Measurement, measure, optional_import
+
+DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+OPENCV_LIMIT_S = 600.0
+T_BUN4_BUN0 = np.array([[0.825336, 0, -0.564642, 0.037267], [0, 1, 0, 0],
+                        [0.564642, 0, 0.825336, 0.038325], [0, 0, 0, 1]])
+
+
+def _bun_pose(name: str) -> np.ndarray:
+    from mks.transform import invert
+
+    for line in (DATA / "bunny" / "bun.conf").read_text().splitlines():
+        parts = line.split()
+        if parts[:2] == ["bmesh", name]:
+            v = np.array([float(x) for x in parts[2:]])
+            T = np.eye(4)
+            T[:3, :3] = Rotation.from_quat(v[3:]).as_matrix().T
+            T[:3, 3] = v[:3]
+            return invert(T)  # T_scan_mesh
+    raise KeyError(name)
+
+
+def cases(quick: bool):
+    """(name, model source, scene frame, T_scene_model) for each case."""
+    import mks.io
+
+    milk = mks.io.read(DATA / "pcl" / "milk.pcd")
+    scene = mks.io.read(DATA / "pcl" / "milk_cartoon_all_small_clorox.pcd")
+    yield "milk", milk, scene, np.eye(4)
+    b0, b4 = mks.io.read(DATA / "pcl" / "bun0.pcd"), mks.io.read(DATA / "pcl" / "bun4.pcd")
+    yield "bun0_bun4", b0, b4, T_BUN4_BUN0
+    if quick:
+        return
+    rng = np.random.default_rng(7)
+    A = np.eye(4)
+    A[:3, :3] = Rotation.random(random_state=rng).as_matrix()
+    A[:3, 3] = rng.uniform(-1, 1, 3)
+    yield "milk_moved", milk, scene.transformed(A), A
+    mesh = mks.io.read_mesh(DATA / "bunny" / "bun_zipper_res2.ply")
+    for name in ("bun000", "bun045"):
+        yield name, mesh, mks.io.read(DATA / "bunny" / f"{name}.ply"), _bun_pose(f"{name}.ply")
+
+
+def errors(T: np.ndarray, T_true: np.ndarray, centroid: np.ndarray, diameter: float) -> tuple[float, float]:
+    """(rotation error in degrees, centroid error as a fraction of the diameter)."""
+    from mks.transform import rotation_angle_deg
+
+    c = (T[:3, :3] @ centroid + T[:3, 3]) - (T_true[:3, :3] @ centroid + T_true[:3, 3])
+    return rotation_angle_deg(T, T_true), float(np.linalg.norm(c)) / diameter
+
+
+def _opencv_worker(model_pc, scene_pc, queue):
+    import cv2
+
+    t0 = time.perf_counter()
+    det = cv2.ppf_match_3d.PPF3DDetector(0.05, 0.05, 30)
+    det.trainModel(model_pc)
+    t1 = time.perf_counter()
+    poses = det.match(scene_pc, 1.0 / 5.0, 0.05)
+    t2 = time.perf_counter()
+    poses = list(poses[:5])
+    if poses:
+        icp = cv2.ppf_match_3d.ICP(100, 0.005, 2.5, 8)
+        _, poses = icp.registerModelToScene(model_pc, scene_pc, poses)
+    t3 = time.perf_counter()
+    best = max(poses, key=lambda p: p.numVotes) if poses else None
+    queue.put((t1 - t0, t2 - t1, t3 - t2, None if best is None else np.array(best.pose),
+               [np.array(p.pose) for p in poses]))
+
+
+def run_opencv(model_pc: np.ndarray, scene_pc: np.ndarray, limit_s: float):
+    """OpenCV's train, match and ICP times and best pose, or None past the time limit."""
+    ctx = mp.get_context("fork")
+    queue = ctx.Queue()
+    proc = ctx.Process(target=_opencv_worker, args=(model_pc, scene_pc, queue))
+    proc.start()
+    proc.join(limit_s)
+    if proc.is_alive():
+        proc.terminate()
+        proc.join()
+        return None
+    return queue.get() if not queue.empty() else None
+
+
+def run(quick: bool):
+    from mks.models.ppf import PPFDetector
+    from mks.models.ppf.cloud import prepare_cloud
+    from mks.models.ppf.detector import scene_viewpoint
+
+    cv2 = optional_import("cv2")
+    has_ppf = cv2 is not None and hasattr(cv2, "ppf_match_3d")
+    rows: list[Measurement] = []
+    notes = [f"load average at start: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (shared machine)",
+             "success: rotation error < 5 deg and centroid error < 5 % of the model diameter"]
+    repeat = 1 if quick else 3
+    for name, model_src, scene, T_true in cases(quick):
+        results = {}
+
+        def pipeline():
+            det = PPFDetector().fit(model_src)
+            results["det"] = det
+            results["res"] = det.detect(scene)
+
+        rows.append(measure(f"{name}: train+match+refine", "mks", pipeline, repeat=repeat, warmup=1, is_mks=True))
+        det, res = results["det"], results["res"]
+        m = det.model_
+        s = res.seconds
+        if res.instances:
+            rot, cen = errors(res.instances[0].T_scene_model, T_true, m.centroid, m.diameter)
+            ok = rot < 5 and cen < 0.05
+            notes.append(f"{name}: mks {'success' if ok else 'FAIL'}: rotation {rot:.2f} deg, centroid "
+                         f"{100 * cen:.2f} % of diameter, score {res.instances[0].score:.3f}, "
+                         f"{len(res.instances)} instance(s); train {s['train']:.2f} s, match {s['match']:.2f} s, "
+                         f"refine {s['refine']:.2f} s (last run); model {len(m.points)} PPF points, scene "
+                         f"{scene.n} points")
+        else:
+            notes.append(f"{name}: mks FAIL: no instance")
+        if name == "milk":
+            rows.append(measure("milk: 307k-point organized scene, match+refine only", "mks",
+                                lambda: det.detect(scene), repeat=repeat, warmup=0, is_mks=True))
+            rows.append(measure("milk: train on the 13,704-point model", "mks",
+                                lambda: PPFDetector().fit(model_src), repeat=repeat, warmup=0, is_mks=True))
+        if not has_ppf:
+            rows.append(measure(f"{name}: train+match+refine", "opencv PPF3DDetector", None,
+                                note="opencv-contrib-python-headless not installed"))
+            continue
+        vp = scene_viewpoint(scene)
+        step = m.step
+        sc = prepare_cloud(scene.xyz, scene.normals if scene.has_normals else None, step=step,
+                           dense_fraction=m.settings.dense_fraction, normal_radius=m.settings.normal_radius * step,
+                           normal_cluster_deg=m.settings.normal_cluster_deg, viewpoint=vp)
+        model_pc = np.hstack([m.dense_points, m.dense_normals]).astype(np.float32)
+        scene_pc = np.hstack([sc.dense_points, sc.dense_normals]).astype(np.float32)
+        out = run_opencv(model_pc, scene_pc, OPENCV_LIMIT_S)
+        if out is None:
+            rows.append(measure(f"{name}: train+match+refine", "opencv PPF3DDetector", None,
+                                note=f"over the {OPENCV_LIMIT_S:.0f} s cap"))
+            notes.append(f"{name}: opencv did not finish within {OPENCV_LIMIT_S:.0f} s "
+                         f"({len(model_pc)} model points)")
+            continue
+        t_train, t_match, t_icp, T, refined = out
+        rows.append(Measurement(f"{name}: train+match+refine", "opencv PPF3DDetector", t_train + t_match + t_icp, 1,
+                                f"{len(model_pc)} model / {len(scene_pc)} scene points"))
+        if T is None:
+            notes.append(f"{name}: opencv FAIL: no pose")
+            continue
+        rot, cen = errors(T, T_true, m.centroid, m.diameter)
+        ok = rot < 5 and cen < 0.05
+        # The most generous reading: any of its 5 refined poses, picked with the ground truth.
+        any_ok = any(r < 5 and c < 0.05 for r, c in (errors(P, T_true, m.centroid, m.diameter) for P in refined))
+        notes.append(f"{name}: opencv {'success' if ok else 'FAIL'}: rotation {rot:.2f} deg, centroid "
+                     f"{100 * cen:.2f} % of diameter (a correct pose among its 5 refined: "
+                     f"{'yes' if any_ok else 'no'}); train {t_train:.2f} s, match {t_match:.2f} s, "
+                     f"ICP {t_icp:.2f} s")
+    return rows, notes
