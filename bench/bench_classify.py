@@ -155,3 +155,34 @@ def run(quick: bool):
     notes.append(f"defaults of ShapeClassifier and 'mks classify train': descriptor={defaults.descriptor}, "
                  f"kernel={defaults.kernel}, C={defaults.C:g}")
     return rows, notes
+
+
+# --------------------------------------------------------------------------------------- settings sweep
+SWEEP = [("csh", {}), ("csh", {"flat_tolerance": 0.001}), ("csh", {"flat_tolerance": 0.004}),
+         ("csh", {"oriented": True}), ("csh", {"n_distance_bins": 6, "n_angle_bins": 9}),
+         ("csh", {"distance": "absolute"}), ("csh", {"max_pairs": 50000}),
+         ("ppf", {}), ("ppf", {"oriented": True}), ("ppf", {"n_distance_bins": 4, "n_angle_bins": 6}),
+         ("ppf", {"n_distance_bins": 6, "n_angle_bins": 4}), ("esf", {"n_bins": 16}), ("esf", {"n_bins": 64})]
+
+
+def sweep() -> list[str]:
+    """Linear-SVM accuracy of descriptor settings on the far, partial simulated views (the harder set)."""
+    clouds, labels, azimuths = simulated_views(np.arange(0, 360, 30), (15, 35, 55), seed=2, distance=(1.5, 3.0),
+                                               occlusion=0.5)
+    interleaved, half = (azimuths // 30) % 2 == 0, azimuths < 180
+    lines = []
+    for desc, params in SWEEP:
+        F = describe_many(clouds, desc, params)
+        a1 = sim_accuracy(F[interleaved], labels[interleaved], F[~interleaved], labels[~interleaved], "linear")
+        a2 = sim_accuracy(F[half], labels[half], F[~half], labels[~half], "linear")
+        lines.append(f"{desc} {params or '(defaults)'}: {a1:.3f} | {a2:.3f}")
+        print(lines[-1], flush=True)
+    return lines
+
+
+if __name__ == "__main__":
+    import sys
+
+    if "--sweep" not in sys.argv:
+        sys.exit("usage: python -m bench.bench_classify --sweep   (the benchmark itself: python -m bench classify)")
+    sweep()

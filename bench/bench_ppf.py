@@ -7,6 +7,8 @@ Cases, with ground truth from ``../shared/data`` (README there):
 - ``bun0_bun4``: PCL's two small bunny scans (397 and 361 points) and its registration pose.
 - ``bun000``, ``bun045``: the Stanford range scans (40k points) against the reconstructed mesh (bun_zipper_res2),
   poses from bun.conf (p_mesh = R(q)^T p_scan + t).
+- ``mosd_*``: an object cut from a mOSD Kinect tabletop scene by its labels, found in that scene (identity), the
+  same kind of case as the milk carton on other scenes (boxes, occluded objects, cylinders).
 
 Success: rotation error < 5 degrees and centroid error < 5 % of the model diameter.
 
@@ -70,6 +72,12 @@ def cases(quick: bool):
     mesh = mks.io.read_mesh(DATA / "bunny" / "bun_zipper_res2.ply")
     for name in ("bun000", "bun045"):
         yield name, mesh, mks.io.read(DATA / "bunny" / f"{name}.ply"), _bun_pose(f"{name}.ply")
+    # Other Kinect tabletops: an object cut from a mOSD scene by its labels, found in that scene (identity).
+    for scene_name, obj in (("learn0", 2), ("learn25", 3), ("learn33", 2)):
+        frame = mks.io.read(DATA / "mosd" / f"{scene_name}.pcd")
+        label = frame["label"]
+        model = frame.select((label >= 20) & (label // 10 == obj)).without_fields("label", "rgb", "alpha")
+        yield f"mosd_{scene_name}_object{obj}", model, frame, np.eye(4)
 
 
 def errors(T: np.ndarray, T_true: np.ndarray, centroid: np.ndarray, diameter: float) -> tuple[float, float]:

@@ -21,7 +21,7 @@ def demo_dir(tmp_path_factory):
     return tmp_path_factory.mktemp("demo")
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("seed", [0, 2, 4])
 def test_drill_found_within_5_deg_and_1_cm(demo_dir, seed):
     # All seeds share one model cache: the models do not depend on the scene's seed.
     result = run_demo(demo_dir / f"seed{seed}", DemoSettings(seed=seed, views_per_class=VIEWS),

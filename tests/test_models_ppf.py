@@ -22,7 +22,7 @@ from mks.models.ppf import (MatchSettings, ModelSettings, PPFDetector, PPFModel,
 from mks.models.ppf.feature import pose_from_alignment, vector_angles
 from mks.models.ppf.kernels import pair_feature
 from mks.models.ppf.table import build_pair_table
-from mks.models.ppf.cloud import orient_normals, view_direction
+from mks.models.ppf.cloud import convexity, orient_normals, view_direction
 from mks.models.ppf.verify import suppress, view_coverage, visible_mask
 from mks.transform import rotation_angle_deg, transform_points, transform_vectors
 
@@ -366,25 +366,26 @@ def test_view_coverage():
 
 
 def test_orient_normals(rng):
-    """Oracle: construction. A dome seen from +z with random normal signs: without a viewpoint the normals turn
-    towards the view direction (+z), with a viewpoint below towards it. A bumpy plane (ambiguous on its own) gets
-    one consistent side along its axis. Normals all over the sphere have no view direction."""
+    """Oracle: construction. A dome seen from +z, normals with random signs: without a viewpoint they turn
+    towards +z (the side from which the dome is convex; the origin, inside the dome, loses), with a viewpoint
+    below towards it. A bumpy plane 1 m below the origin gets one consistent side. Normals all over a sphere have
+    no view direction."""
     xy = rng.uniform(-1, 1, size=(2000, 2))
     dome = np.column_stack([xy, 0.3 * (1 - (xy ** 2).sum(axis=1))])
     n = np.column_stack([0.6 * xy, np.ones(2000)])
     n /= np.linalg.norm(n, axis=1)[:, None]
     signs = rng.choice([-1.0, 1.0], size=(2000, 1))
-    out, direction = orient_normals(dome, n * signs, None)
+    out, chosen, direction = orient_normals(dome, n * signs, None)
     np.testing.assert_allclose(out, n)
-    assert direction[2] > 0.9
-    out, direction = orient_normals(dome, n * signs, np.array([0.0, 0.0, -5.0]))
+    assert chosen is None and direction[2] > 0.9
+    assert convexity(dome, n) == pytest.approx(-convexity(dome, -n)) and convexity(dome, n) > 0.02
+    out, chosen, direction = orient_normals(dome, n * signs, np.array([0.0, 0.0, -5.0]))
     np.testing.assert_allclose(out, -n)
-    assert direction is None
-    bumpy = np.column_stack([xy, 0.05 * np.sin(3 * xy[:, 0])])
+    assert chosen is None and direction is None
+    bumpy = np.column_stack([xy, 0.05 * np.sin(3 * xy[:, 0]) - 1.0])
     nb = np.column_stack([-0.15 * np.cos(3 * xy[:, 0]), np.zeros(2000), np.ones(2000)])
     nb /= np.linalg.norm(nb, axis=1)[:, None]
-    out, direction = orient_normals(bumpy, nb * signs, None)
-    assert abs(direction[2]) > 0.99
-    np.testing.assert_allclose(out, nb * np.sign(direction[2]))
+    out, _, _ = orient_normals(bumpy, nb * signs, None)
+    assert np.allclose(out, nb) or np.allclose(out, -nb)
     ball = trimesh.creation.icosphere(subdivisions=3)
     assert view_direction(np.asarray(ball.vertices), np.asarray(ball.vertex_normals)) is None

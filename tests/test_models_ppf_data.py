@@ -92,6 +92,15 @@ def test_milk_under_random_rigid_transforms(milk, milk_detector):
     _assert_success(det, res.instances[0], invert(B))
 
 
+def test_milk_in_unorganized_scene(milk, milk_detector):
+    """Oracle: the README's identity pose, with the scene's organization and sensor pose dropped (a plain list of
+    points, as from a laser scanner saved in its own frame): normal signs and visibility then come from the
+    viewpoint heuristics alone, and still exactly one instance passes."""
+    res = milk_detector.detect(milk[1].finite().without_fields("rgb", "alpha"))
+    assert len(res.instances) == 1
+    _assert_success(milk_detector, res.instances[0], np.eye(4))
+
+
 def test_bun0_in_bun4(shared_data):
     """Oracle: PCL's registration ground truth T(bun0 -> bun4) from the data README (two partial scans)."""
     det = PPFDetector().fit(mks.io.read(shared_data / "pcl" / "bun0.pcd"))

@@ -58,6 +58,10 @@ class DemoSettings:
         Simulated training views per class for the shape classifier.
     view_seed : int
         Seed of the training views.
+    min_score : float
+        Verification score a detection needs: the fraction of the model points visible from the head that the
+        scene explains. Clutter and the table occlude part of what is "visible" from a single viewpoint, so a
+        correct pose of the drill on the table scores 0.45-0.6; wrong poses seen in tests score at most 0.42.
     """
 
     seed: int = 0
@@ -65,6 +69,7 @@ class DemoSettings:
     spec: str | None = None
     views_per_class: int = 24
     view_seed: int = 7
+    min_score: float = 0.45
 
 
 def bundled_spec() -> Path:
@@ -258,7 +263,7 @@ def run_demo(out_dir: str | os.PathLike = "mks-demo", settings: DemoSettings | N
             rows = np.isin(seg, candidates)
             if not candidates or not rows.any():
                 continue
-            res = detector.detect(classified.select(rows).xyz, viewpoint=vp, instances=1)
+            res = detector.detect(classified.select(rows).xyz, viewpoint=vp, instances=1, min_score=s.min_score)
             for k in timing:
                 timing[k] += res.seconds[k]
             if res.instances:

@@ -18,7 +18,7 @@ class Overlay:
 
     points: np.ndarray
     label: str
-    color: str = "#d62728"
+    color: str = "black"
     size: float = 4.0
 
 
@@ -37,7 +37,7 @@ def segment_colors(labels: np.ndarray) -> np.ndarray:
 
 def render_scene(points: np.ndarray, labels: np.ndarray, path: str | os.PathLike, *,
                  overlays: list[Overlay] = (), title: str = "", annotations: list[tuple[np.ndarray, str]] = (),
-                 focus: tuple[np.ndarray, np.ndarray] | None = None, max_points: int = 60000, seed: int = 0,
+                 focus: tuple[np.ndarray, np.ndarray] | None = None, max_points: int = 30000, seed: int = 0,
                  dpi: int = 110) -> None:
     """Write a PNG with two views of a labelled cloud: a perspective view and a top-down view.
 

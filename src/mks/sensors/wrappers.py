@@ -264,6 +264,12 @@ class TabletopObjectSettings:
     keep_organized : bool
         Keep an organized frame's layout (other pixels get NaN locations and segment -1) instead of selecting the
         object points.
+    max_planes, min_plane_inliers : int
+        At most this many planes are extracted, each with at least this many points (support planes are the large
+        ones: a scene with only a floor and a table needs few).
+    stack_height : float
+        Metres above a support plane from which a parallel object face counts as a stack plane that cuts what
+        stands on it from what carries it (see :mod:`mks.geometry.tabletop`); a large value disables the cut.
     """
 
     min_height: float = 0.01
@@ -272,16 +278,22 @@ class TabletopObjectSettings:
     min_cluster_size: int = 300
     concave_threshold: float | None = None
     keep_organized: bool = True
+    max_planes: int = 50
+    min_plane_inliers: int = 1000
+    stack_height: float = 0.02
 
 
 @program("tabletop_objects", settings=TabletopObjectSettings, requires={"input": XYZ},
          output=adds_fields(SEGMENT), needs=("mks.geometry.tabletop",))
 def _tabletop(inputs, s: TabletopObjectSettings, ctx):
     """The objects standing on the support planes (the planes removed), each a ``segment`` from 0."""
+    from mks.geometry.planes import PlaneSettings
     from mks.geometry.tabletop import TabletopSettings, segment_tabletop
 
     fr = inputs["input"]
-    seg = segment_tabletop(fr, TabletopSettings(min_height=s.min_height, max_height=s.max_height,
+    planes = PlaneSettings(max_planes=s.max_planes, min_inliers=s.min_plane_inliers)
+    seg = segment_tabletop(fr, TabletopSettings(planes=planes, stack_height=s.stack_height,
+                                                min_height=s.min_height, max_height=s.max_height,
                                                 cluster_tolerance=s.cluster_tolerance,
                                                 min_cluster_size=s.min_cluster_size,
                                                 concave_threshold=s.concave_threshold))

@@ -5,15 +5,17 @@ used by ICP and by verification, and the *PPF* level (voxels of one step, one po
 trains and votes. Normals missing from the input are estimated on the dense level by PCA over a radius of one
 step (:func:`mks.geometry.normals.estimate_normals_array`), so model and scene normals see the same scale.
 
-The point pair feature depends on the sign of the normals, so the signs of cloud normals are always chosen here:
-towards the sensor when the viewpoint is known, otherwise towards the direction the cloud was seen from
-(:func:`view_direction`). Mesh normals keep the sign their face winding gives.
+The point pair feature depends on the sign of the normals, so the signs of cloud normals are chosen here: towards
+the sensor when the viewpoint is known, otherwise by :func:`orient_normals` (the origin or a far sensor along the
+direction the cloud was seen from, whichever makes the surfaces look convex). Mesh normals keep the sign their
+face winding gives.
 """
 from __future__ import annotations
 
 import dataclasses
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from mks.errors import InputError
 from mks.models.ppf.sampling import voxel_subsample
@@ -21,13 +23,15 @@ from mks.models.ppf.sampling import voxel_subsample
 
 @dataclasses.dataclass(frozen=True)
 class OrientedCloud:
-    """Points (metres) and unit normals at the dense and the PPF level, each shape (N, 3), and the direction the
-    cloud was seen from when its viewpoint was not given but could be told from the normals (else None)."""
+    """Points (metres) and unit normals at the dense and the PPF level, each shape (N, 3). Without a given
+    viewpoint, the one :func:`orient_normals` chose: the origin (``viewpoint``) or a far sensor along
+    ``view_direction`` (both None when neither won)."""
 
     dense_points: np.ndarray
     dense_normals: np.ndarray
     points: np.ndarray
     normals: np.ndarray
+    viewpoint: np.ndarray | None = None
     view_direction: np.ndarray | None = None
 
 
@@ -55,23 +59,58 @@ def view_direction(points: np.ndarray, normals: np.ndarray) -> np.ndarray | None
     return axis if np.einsum("ij,ij->", points - c, consistent) >= 0 else -axis
 
 
-def orient_normals(points: np.ndarray, normals: np.ndarray,
-                   viewpoint: np.ndarray | None) -> tuple[np.ndarray, np.ndarray | None]:
-    """Flip normals towards ``viewpoint`` (3,), or, when it is None, towards :func:`view_direction`; a cloud that has
-    no single view direction gets each normal turned away from its centroid.
+def convexity(points: np.ndarray, normals: np.ndarray, *, k: int = 8, max_queries: int = 5000) -> float:
+    """How convex the surface looks from the side the normals point to, in [-1, 1].
 
-    Returns the oriented normals and the view direction used (None with a viewpoint or without a direction).
+    For (up to ``max_queries``, evenly strided) points, the offset from the point to the mean of its ``k`` nearest
+    neighbours is projected on its normal: neighbours behind the tangent plane (negative projection) mean the
+    surface curves away from the viewer. Returns minus the mean projection over the mean offset length.
     """
-    n = np.array(normals, dtype=np.float64)
-    v = None
+    if len(points) <= k:
+        return 0.0
+    rows = np.arange(0, len(points), max(1, len(points) // max_queries))
+    _, idx = cKDTree(points).query(points[rows], k=k + 1)
+    offset = points[idx[:, 1:]].mean(axis=1) - points[rows]
+    scale = float(np.linalg.norm(offset, axis=1).mean())
+    return -float(np.einsum("ij,ij->i", normals[rows], offset).mean()) / scale if scale > 0 else 0.0
+
+
+def _flip_towards(normals: np.ndarray, toward: np.ndarray) -> np.ndarray:
+    out = np.array(normals, dtype=np.float64)
+    out[np.einsum("ij,ij->i", out, toward) < 0] *= -1.0
+    return out
+
+
+def orient_normals(points: np.ndarray, normals: np.ndarray, viewpoint: np.ndarray | None, *,
+                   margin: float = 0.05) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """Choose normal signs: towards ``viewpoint`` (3,) when it is given.
+
+    Without one, the candidates are: towards the origin (where data saved in the sensor frame has its sensor),
+    towards either side of :func:`view_direction` (a far sensor), or, for a cloud without a view direction, away
+    from the centroid. The origin is kept unless another candidate makes the surface look clearly more convex
+    (:func:`convexity` higher by more than ``margin``; objects bulge towards the sensor that saw them, while whole
+    scenes, with concave room corners and convex objects, give no clear answer and keep the origin).
+
+    Returns
+    -------
+    normals : ndarray, shape (N, 3)
+    viewpoint : ndarray (3,) or None
+        The origin, when that candidate won.
+    direction : ndarray (3,) or None
+        The view direction, when a far sensor along it won.
+    """
     if viewpoint is not None:
-        toward = np.asarray(viewpoint, dtype=np.float64) - points
+        return _flip_towards(normals, np.asarray(viewpoint, dtype=np.float64) - points), None, None
+    n = np.asarray(normals, dtype=np.float64)
+    candidates = [(_flip_towards(n, -points), np.zeros(3), None)]
+    v = view_direction(points, n)
+    if v is None:
+        candidates.append((_flip_towards(n, points - points.mean(axis=0)), None, None))
     else:
-        v = view_direction(points, n)
-        toward = (points - points.mean(axis=0)) if v is None else np.broadcast_to(v, n.shape)
-    flip = np.einsum("ij,ij->i", n, toward) < 0
-    n[flip] *= -1.0
-    return n, v
+        candidates += [(_flip_towards(n, np.broadcast_to(d, n.shape)), None, d) for d in (v, -v)]
+    scores = [convexity(points, c[0]) for c in candidates]
+    best = int(np.argmax(scores))
+    return candidates[best] if scores[best] > scores[0] + margin else candidates[0]
 
 
 def _estimate_normals(points: np.ndarray, radius: float) -> np.ndarray:
@@ -117,9 +156,9 @@ def prepare_cloud(points: np.ndarray, normals: np.ndarray | None, *, step: float
     p = p[ok]
     if len(p) < 3:
         raise InputError(f"a cloud for point pair features needs at least 3 finite points, got {len(p)}")
-    direction = None
+    chosen, direction = None, None
     if n is not None and orient:
-        n, direction = orient_normals(p, n, viewpoint)
+        n, chosen, direction = orient_normals(p, n, viewpoint)
     dense_p, dense_n = voxel_subsample(p, n, step * dense_fraction, normal_angle_deg=normal_cluster_deg)
     if dense_n is None:
         dense_n = _estimate_normals(dense_p, normal_radius)
@@ -127,6 +166,6 @@ def prepare_cloud(points: np.ndarray, normals: np.ndarray | None, *, step: float
         dense_p, dense_n = dense_p[good], dense_n[good]
         if len(dense_p) < 3:
             raise InputError("normals could not be estimated: the cloud is too sparse for the sampling step")
-        dense_n, direction = orient_normals(dense_p, dense_n, viewpoint)
+        dense_n, chosen, direction = orient_normals(dense_p, dense_n, viewpoint)
     ppf_p, ppf_n = voxel_subsample(dense_p, dense_n, step, normal_angle_deg=normal_cluster_deg)
-    return OrientedCloud(dense_p, dense_n, ppf_p, ppf_n, direction)
+    return OrientedCloud(dense_p, dense_n, ppf_p, ppf_n, chosen, direction)

@@ -272,7 +272,9 @@ class PPFDetector:
                               normal_radius=model.settings.normal_radius * model.step,
                               normal_cluster_deg=model.settings.normal_cluster_deg, viewpoint=vp,
                               orient=orient_normals)
-        if vp is None and cloud.view_direction is not None:
+        if vp is None and cloud.viewpoint is not None:
+            vp = cloud.viewpoint
+        elif vp is None and cloud.view_direction is not None:
             # A single view without a known sensor: a far virtual sensor along the direction it was seen from.
             c = cloud.dense_points.mean(axis=0)
             extent = float(np.linalg.norm(cloud.dense_points - c, axis=1).max())
