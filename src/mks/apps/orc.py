@@ -104,7 +104,8 @@ def train_shape_classifier(*, views_per_class: int = 24, seed: int = 7):
             if len(pts) >= 40:
                 clouds.append(np.asarray(pts, dtype=np.float64))
                 labels.append(cls)
-    return ShapeClassifier().fit(clouds, np.array(labels))
+    # The thesis's classifier: Complex Shape Histograms with a linear SVM.
+    return ShapeClassifier(descriptor="csh", kernel="linear").fit(clouds, np.array(labels))
 
 
 def train_drill_model():
@@ -122,7 +123,8 @@ def prepare_models(folder: Path, settings: DemoSettings) -> tuple[Path, Path, di
 
     folder.mkdir(parents=True, exist_ok=True)
     key = hashlib.sha256(json.dumps({"views": settings.views_per_class, "seed": settings.view_seed,
-                                     "objects": repr(TRAINING_OBJECTS), "version": _version()}).encode()
+                                     "objects": repr(TRAINING_OBJECTS), "descriptor": "csh",
+                                     "version": _version()}).encode()
                          ).hexdigest()[:16]
     shapes, drill, stamp = folder / "shapes.skops", folder / "drill.ppf.npz", folder / "models.key"
     seconds = {"classifier": 0.0, "ppf_model": 0.0}
