@@ -9,6 +9,7 @@ Figures are in ``docs/detection.md`` ("Simulated tabletop scenes").
 from __future__ import annotations
 
 import logging
+
 import numpy as np
 import pytest
 import trimesh

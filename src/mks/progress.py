@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import sys
+import threading
 from collections.abc import Iterable, Iterator
 from typing import TypeVar
 
@@ -18,9 +19,68 @@ def progress(iterable: Iterable[T], *, desc: str = "", total: int | None = None)
     if not enabled():
         yield from iterable
         return
+    Activity.hand_over()
     from tqdm import tqdm
 
-    yield from tqdm(iterable, desc=desc, total=total, leave=False, file=sys.stderr)
+    yield from tqdm(iterable, desc=desc, total=total, leave=False, file=sys.stderr, ncols=_columns())
+
+
+def _columns() -> int:
+    """Terminal width; a pseudo-terminal without a size reports 0, which would draw an empty bar."""
+    import shutil
+
+    return shutil.get_terminal_size((80, 24)).columns or 80
+
+
+class Activity:
+    """An elapsed-time bar for work of unknown length, shown only once it has run ``delay`` seconds.
+
+    The CLI wraps every command in one, so that anything slower than about a second shows progress; a command
+    that draws its own bar (:class:`Stages`, :func:`progress`) replaces it.
+    """
+
+    _current: "Activity | None" = None
+
+    def __init__(self, desc: str, *, delay: float = 1.0, interval: float = 0.25, stream=None):
+        self._desc, self._interval = desc, interval
+        self._stream = sys.stderr if stream is None else stream
+        self._stop = threading.Event()
+        self._thread = None
+        if enabled(self._stream):
+            Activity._current = self
+            self._thread = threading.Thread(target=self._run, args=(delay,), daemon=True)
+            self._thread.start()
+
+    def _run(self, delay: float) -> None:
+        if self._stop.wait(delay):
+            return
+        from tqdm import tqdm
+
+        bar = tqdm(total=None, desc=self._desc, leave=False, file=self._stream, bar_format="{desc}: {elapsed}",
+                   ncols=_columns())
+        while not self._stop.wait(self._interval):
+            bar.refresh()
+        bar.close()
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+        if Activity._current is self:
+            Activity._current = None
+
+    @classmethod
+    def hand_over(cls) -> None:
+        """Stop the running activity bar: the caller draws its own."""
+        if cls._current is not None:
+            cls._current.close()
+
+    def __enter__(self) -> "Activity":
+        return self
+
+    def __exit__(self, *exc) -> bool:
+        self.close()
+        return False
 
 
 class Stages:
@@ -29,9 +89,10 @@ class Stages:
     def __init__(self, names: list[str], *, desc: str = ""):
         self._bar = None
         if enabled():
+            Activity.hand_over()
             from tqdm import tqdm
 
-            self._bar = tqdm(total=len(names), desc=desc, leave=False, file=sys.stderr)
+            self._bar = tqdm(total=len(names), desc=desc, leave=False, file=sys.stderr, ncols=_columns())
 
     def step(self, name: str):
         bar = self._bar

@@ -27,6 +27,7 @@ import numpy as np
 
 from mks.errors import ConfigError, InputError, MksError
 from mks.frame import Frame
+from mks.apps.visibility import occlusion_aware_score
 from mks.transform import rotation_angle_deg, transform_points
 
 #: Classes of the training set: procedural library objects and the primitives of the bundled scenes.
@@ -59,9 +60,12 @@ class DemoSettings:
     view_seed : int
         Seed of the training views.
     min_score : float
-        Verification score a detection needs: the fraction of the model points visible from the head that the
-        scene explains. Clutter and the table occlude part of what is "visible" from a single viewpoint, so a
-        correct pose of the drill on the table scores 0.45-0.6; wrong poses seen in tests score at most 0.42.
+        Verification score a detection on the clusters classified as drills needs: the fraction of the model
+        points the head could have seen (facing it, not hidden by other objects) that the scene explains without
+        the sensor seeing through them (see :mod:`mks.apps.visibility`).
+    fallback_min_score, fallback_min_detector_score : float
+        When no drill-classified cluster gives a detection and every cluster is searched, a stricter test without
+        the classifier's support: this verification score, and this score of the detector's own verification.
     """
 
     seed: int = 0
@@ -69,7 +73,9 @@ class DemoSettings:
     spec: str | None = None
     views_per_class: int = 24
     view_seed: int = 7
-    min_score: float = 0.45
+    min_score: float = 0.6
+    fallback_min_score: float = 0.7
+    fallback_min_detector_score: float = 0.45
 
 
 def bundled_spec() -> Path:
@@ -259,27 +265,41 @@ def run_demo(out_dir: str | os.PathLike = "mks-demo", settings: DemoSettings | N
         all_segments = [o["segment"] for o in objects_found]
         detections, timing, searched = [], {"match": 0.0, "refine": 0.0}, "none"
         vp = _viewpoint(kernel, classified.frame_id)
+        whole = np.asarray(filtered.transformed(np.linalg.inv(kernel.pose(classified.frame_id))
+                                                @ kernel.pose(filtered.frame_id)).xyz, dtype=np.float64)
+        model = detector.model_
         # Search the clusters classified as drills first; when that finds nothing (a misclassified drill),
-        # every cluster on the support planes.
-        for label, candidates in (("drill clusters", drill_segments), ("all clusters", all_segments)):
+        # every cluster on the support planes, under a stricter score.
+        for label, candidates, need, need_det in (
+                ("drill clusters", drill_segments, s.min_score, 0.0),
+                ("all clusters", all_segments, s.fallback_min_score, s.fallback_min_detector_score)):
             rows = np.isin(seg, candidates)
             if not candidates or not rows.any():
                 continue
-            res = detector.detect(classified.select(rows).xyz, viewpoint=vp, instances=1, min_score=s.min_score)
+            # Among drill clusters, the best of a few hypotheses; over all clusters only the detector's best.
+            res = detector.detect(classified.select(rows).xyz, viewpoint=vp, instances=3 if need_det == 0 else 1,
+                                  min_score=need_det)
             for k in timing:
                 timing[k] += res.seconds[k]
-            if res.instances:
-                detections, searched = res.instances, label
+            # Verify each hypothesis against the whole scene: points hidden by other objects do not count.
+            scored = []
+            for d in res.instances:
+                v = occlusion_aware_score(d.T_scene_model, model.dense_points, model.dense_normals, whole, vp,
+                                          inlier_distance=detector.match_settings.inlier_distance * model.step)
+                scored.append((v["score"], d, v))
+            scored = [x for x in sorted(scored, key=lambda x: -x[0]) if x[0] >= need and x[1].score >= need_det]
+            if scored:
+                detections, searched = [(sc, d, v) for sc, d, v in scored[:1]], label
                 break
         seconds["detect"] = time.perf_counter() - t
 
     drill_truth = truth.object(TARGET) if TARGET in true_names else None
     report_dets, drill_pts = [], None
     model_pts = np.asarray(detector.model_.points, dtype=np.float64)
-    for d in detections:
+    for score, d, verification in detections:
         T_world_object = T_world_frame @ np.asarray(d.T_scene_model)
-        entry = {"name": TARGET, "class": TARGET, "T_world_object": T_world_object.tolist(), "score": d.score,
-                 "inlier_fraction": d.inlier_fraction}
+        entry = {"name": TARGET, "class": TARGET, "T_world_object": T_world_object.tolist(), "score": score,
+                 "detector_score": d.score, "inlier_fraction": d.inlier_fraction, "verification": verification}
         if drill_truth is not None:
             entry["error"] = pose_error(T_world_object, np.asarray(drill_truth.T_world_object), model_pts)
         report_dets.append(entry)

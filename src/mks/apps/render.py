@@ -109,7 +109,7 @@ def render_scene(points: np.ndarray, labels: np.ndarray, path: str | os.PathLike
     ax3.set_xlabel("x [m]")
     ax3.set_ylabel("y [m]")
     ax3.set_zlabel("z [m]")
-    ax2.set_aspect("equal", adjustable="datalim")
+    ax2.set_aspect("equal", adjustable="box" if focus is not None else "datalim")
     if focus is not None:
         ax2.set_xlim(lo_f[0], hi_f[0])
         ax2.set_ylim(lo_f[1], hi_f[1])

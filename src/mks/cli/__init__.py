@@ -52,8 +52,11 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return EXIT_BAD_INPUT
     warnings.showwarning = _warning_line
+    from mks.progress import Activity
+
     try:
-        status = args.func(args)
+        with Activity(f"mks {args.command}"):
+            status = args.func(args)
     except (MksError, OSError) as exc:
         if args.debug:
             raise
