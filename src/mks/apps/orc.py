@@ -27,7 +27,7 @@ import numpy as np
 
 from mks.errors import ConfigError, InputError, MksError
 from mks.frame import Frame
-from mks.apps.visibility import occlusion_aware_score
+from mks.models.ppf.occlusion import occlusion_aware_score
 from mks.transform import rotation_angle_deg, transform_points
 
 #: Classes of the training set: procedural library objects and the primitives of the bundled scenes.
@@ -62,7 +62,7 @@ class DemoSettings:
     min_score : float
         Verification score a detection on the clusters classified as drills needs: the fraction of the model
         points the head could have seen (facing it, not hidden by other objects) that the scene explains without
-        the sensor seeing through them (see :mod:`mks.apps.visibility`).
+        the sensor seeing through them (see :mod:`mks.models.ppf.occlusion`).
     fallback_min_score, fallback_min_detector_score : float
         When no drill-classified cluster gives a detection and every cluster is searched, a stricter test without
         the classifier's support: this verification score, and this score of the detector's own verification.

@@ -6,6 +6,7 @@ their status before commercial use.
 from mks.models.ppf.detector import Detection, DetectionResult, MatchSettings, PPFDetector, scene_viewpoint
 from mks.models.ppf.feature import local_frames, planar_angles, point_pair_features, quantize_features
 from mks.models.ppf.model import ModelSettings, PPFModel
+from mks.models.ppf.occlusion import occlusion_aware_score
 from mks.models.ppf.sampling import voxel_subsample
 
 __all__ = ["Detection", "DetectionResult", "MatchSettings", "ModelSettings", "PPFDetector", "PPFModel",

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mks.apps.visibility import occlusion_aware_score
+from mks.models.ppf.occlusion import occlusion_aware_score
 from mks.errors import InputError
 
 
