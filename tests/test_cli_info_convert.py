@@ -166,3 +166,17 @@ def test_cli_smoke_subprocess():
                          capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr
     assert json.loads(res.stdout)["organized"] == [96, 128]
+
+
+def test_output_cut_short_by_its_reader_is_not_an_error(shared_data):
+    """`mks spg ... --json | head`: a closed pipe ends the command quietly (oracle: exit status and stderr)."""
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen([sys.executable, "-m", "mks", "spg", str(shared_data / "pcl" / "milk.pcd"),
+                             "--neighbors", "12", "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    assert proc.stdout.read(100)
+    proc.stdout.close()
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=120) == 0, err
+    assert "error" not in err and "Traceback" not in err

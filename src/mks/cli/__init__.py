@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import pkgutil
 import sys
 import warnings
@@ -57,6 +58,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         with Activity(f"mks {args.command}"):
             status = args.func(args)
+            sys.stdout.flush()
+    except BrokenPipeError:
+        # The reader of our output went away (`mks info --json | head`): not an error of ours or the user's.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return EXIT_OK
     except (MksError, OSError) as exc:
         if args.debug:
             raise
