@@ -114,18 +114,11 @@ def train_shape_classifier(*, views_per_class: int = 24, seed: int = 7):
     return ShapeClassifier(descriptor="csh", kernel="linear").fit(clouds, np.array(labels))
 
 
-def train_drill_model():
-    """The PPF detector trained on the procedural drill mesh (model frame of :func:`mks.sim.objects.drill`)."""
-    from mks.models.ppf import PPFDetector
-    from mks.sim.objects import library_mesh
-
-    return PPFDetector().fit(library_mesh(TARGET))
-
-
-def prepare_models(folder: Path, settings: DemoSettings) -> tuple[Path, Path, dict]:
-    """Train (or reuse) the classifier and the drill model in ``folder``; returns their paths and the timings."""
+def prepare_models(folder: Path, settings: DemoSettings) -> tuple[Path, Path]:
+    """Train (or reuse) the classifier and the drill's PPF model in ``folder``; returns their paths."""
     from mks.models.classifier import save_model
     from mks.models.ppf import PPFModel
+    from mks.sim.objects import library_mesh
 
     folder.mkdir(parents=True, exist_ok=True)
     key = hashlib.sha256(json.dumps({"views": settings.views_per_class, "seed": settings.view_seed,
@@ -133,20 +126,14 @@ def prepare_models(folder: Path, settings: DemoSettings) -> tuple[Path, Path, di
                                      "version": _version()}).encode()
                          ).hexdigest()[:16]
     shapes, drill, stamp = folder / "shapes.skops", folder / "drill.ppf.npz", folder / "models.key"
-    seconds = {"classifier": 0.0, "ppf_model": 0.0}
     fresh = stamp.exists() and stamp.read_text().strip() == key and shapes.exists() and drill.exists()
     if not fresh:
-        t0 = time.perf_counter()
         save_model(train_shape_classifier(views_per_class=settings.views_per_class, seed=settings.view_seed),
                    shapes, force=True)
-        t1 = time.perf_counter()
-        det = train_drill_model()
-        det.model_.save(drill)
-        t2 = time.perf_counter()
+        # The model frame is the procedural drill's own, as the scene places it.
+        PPFModel.from_mesh(library_mesh(TARGET)).save(drill)
         stamp.write_text(key + "\n")
-        seconds = {"classifier": t1 - t0, "ppf_model": t2 - t1}
-    PPFModel.load(drill)  # fail early on a damaged cache
-    return shapes, drill, seconds
+    return shapes, drill
 
 
 def _version() -> str:
@@ -203,7 +190,7 @@ def run_demo(out_dir: str | os.PathLike = "mks-demo", settings: DemoSettings | N
 
     with stage("models"):
         t = time.perf_counter()
-        shapes_path, drill_path, _ = prepare_models(Path(models_dir) if models_dir else out / "models", s)
+        shapes_path, drill_path = prepare_models(Path(models_dir) if models_dir else out / "models", s)
         classifier = load_model(shapes_path)
         detector = PPFDetector().fit(PPFModel.load(drill_path))
         seconds["models"] = time.perf_counter() - t
@@ -214,7 +201,7 @@ def run_demo(out_dir: str | os.PathLike = "mks-demo", settings: DemoSettings | N
         raise ConfigError(f"{spec_path}: the demo needs a logical sensor named 'classified'")
     scene_source = s.scene
     for name, sensor in kernel.sensors.items():
-        if getattr(sensor, "driver_name", getattr(sensor, "driver", None)) is not None and _is_sim(sensor):
+        if getattr(sensor, "driver_name", "") == "sim":  # physical sensors of the simulated world
             kernel.set_params(name, {"scene": scene_source, "scene_seed": s.seed})
     kernel.set_params("classified", {"model": str(shapes_path.resolve())})
 
@@ -308,7 +295,7 @@ def run_demo(out_dir: str | os.PathLike = "mks-demo", settings: DemoSettings | N
 
     report = {
         "scene": scene_source, "seed": s.seed, "spec": str(spec_path),
-        "points": {"acquired": int(sum(kernel.acquired.values())) if hasattr(kernel, "acquired") else None,
+        "points": {"acquired": int(sum(kernel.acquired.values())),
                    "filtered": int(filtered.n), "objects": int(objects.n)},
         "objects": objects_found,
         "detections": report_dets,
@@ -353,12 +340,6 @@ class _Nothing:
 
     def __exit__(self, *exc):
         return False
-
-
-def _is_sim(sensor) -> bool:
-    params = getattr(sensor, "params", None) or {}
-    driver = getattr(sensor, "driver", "")
-    return (getattr(driver, "name", driver) == "sim") or ("scene" in params and "sensor" in params)
 
 
 def _viewpoint(kernel, frame_id: str) -> np.ndarray | None:

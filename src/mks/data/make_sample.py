@@ -25,15 +25,9 @@ COLORS = np.array([[0, 0, 0], [150, 110, 70], [200, 40, 40], [40, 70, 200]], dty
 
 def camera_pose(eye=(0.0, -0.9, 0.7), target=(0.0, 0.0, 0.05)) -> np.ndarray:
     """``T_table_camera`` of a camera (optical axes: x right, y down, z forward) at ``eye`` looking at ``target``."""
-    eye, target = np.asarray(eye, float), np.asarray(target, float)
-    f = (target - eye) / np.linalg.norm(target - eye)
-    r = np.cross(f, [0.0, 0.0, 1.0])
-    r /= np.linalg.norm(r)
-    d = np.cross(f, r)
-    T = np.eye(4)
-    T[:3, :3] = np.column_stack([r, d, f])
-    T[:3, 3] = eye
-    return T
+    from mks.sim.poses import look_at
+
+    return look_at(eye, target)
 
 
 def _hit_table(o, d):

@@ -103,8 +103,10 @@ class SamplingSettings:
 
 @dataclasses.dataclass(frozen=True)
 class _PairSettings(SamplingSettings):
-    """Pair sampling and the distance axis, shared by CSH and PPF."""
+    """Pair sampling, the distance axis and the bin counts, shared by CSH and PPF (each sets its own defaults)."""
 
+    n_distance_bins: int = 8
+    n_angle_bins: int = 6
     max_pairs: int = 20000
     distance: str = "normalized"
     max_distance: float = 0.5
@@ -112,7 +114,8 @@ class _PairSettings(SamplingSettings):
 
     def __post_init__(self):
         super().__post_init__()
-        _positive_int(self, "max_pairs")
+        for name in ("max_pairs", "n_distance_bins", "n_angle_bins"):
+            _positive_int(self, name)
         if self.distance not in DISTANCE_MODES:
             raise ConfigError(f"distance must be one of {DISTANCE_MODES}, got {self.distance!r}")
         _positive_float(self, "max_distance")
@@ -144,11 +147,6 @@ class CSHSettings(_PairSettings):
     n_distance_bins: int = 8
     n_angle_bins: int = 6
 
-    def __post_init__(self):
-        super().__post_init__()
-        _positive_int(self, "n_distance_bins")
-        _positive_int(self, "n_angle_bins")
-
     @property
     def length(self) -> int:
         return len(PAIR_CLASSES) * self.n_distance_bins * self.n_angle_bins
@@ -160,11 +158,6 @@ class PPFSettings(_PairSettings):
 
     n_distance_bins: int = 5
     n_angle_bins: int = 5
-
-    def __post_init__(self):
-        super().__post_init__()
-        _positive_int(self, "n_distance_bins")
-        _positive_int(self, "n_angle_bins")
 
     @property
     def length(self) -> int:

@@ -105,7 +105,7 @@ def shapes_from_tables(items: Sequence[Mapping], *, where: str) -> list[Shape2D]
 
 def load_shapes(path: str | Path) -> list[Shape2D]:
     """Read a 2-D scene file: a TOML file of ``[[objects]]`` tables."""
-    from mks.sensors.spec import read_toml
+    from mks.io.toml import read_toml
 
     path = Path(path)
     doc = read_toml(path)

@@ -23,7 +23,6 @@ import dataclasses
 import difflib
 import math
 import re
-import tomllib
 from collections.abc import Mapping
 from importlib import resources
 from pathlib import Path
@@ -31,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from mks.errors import ConfigError, FormatError, MksError
+from mks.io.toml import read_toml
 from mks.sensors.logical import Alternate, LogicalSensor
 from mks.sensors.physical import PhysicalSensor, get_driver, make_driver
 from mks.sensors.vector import parse_output
@@ -193,20 +193,6 @@ def load_spec(path: str | Path) -> Spec:
     """
     path = Path(path)
     return parse_spec(read_toml(path), path=path)
-
-
-def read_toml(path: str | Path) -> dict:
-    """Parse a TOML file; :class:`FormatError` with the line for a syntax error."""
-    path = Path(path)
-    with open(path, "rb") as fh:
-        data = fh.read()
-    try:
-        return tomllib.loads(data.decode("utf-8"))
-    except UnicodeDecodeError as exc:
-        raise FormatError(path, f"not UTF-8 text: {exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        m = re.search(r"line (\d+)", str(exc))
-        raise FormatError(path, f"invalid TOML: {exc}", line=int(m.group(1)) if m else None) from None
 
 
 def parse_spec(doc: Mapping, *, path: str | Path | None = None, base_dir: str | Path | None = None) -> Spec:

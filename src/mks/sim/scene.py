@@ -37,7 +37,6 @@ import inspect
 import math
 import os
 import re
-import tomllib
 from collections.abc import Mapping, Sequence
 from importlib import resources
 from pathlib import Path
@@ -48,6 +47,7 @@ from scipy.spatial import ConvexHull
 from scipy.spatial.transform import Rotation
 
 from mks.errors import ConfigError, FormatError, InputError, MksError
+from mks.io.toml import read_toml
 from mks.sim import objects as library
 from mks.sim.primitives import (DEFAULT_COLOR, PRIMITIVES, _distance_to_polyline, _point_in_polygon, face_rgb, paint,
                                 primitive_mesh)
@@ -409,15 +409,7 @@ def load_scene(source: str | os.PathLike, *, seed: int | None = None) -> Scene:
         raise InputError(f"{p}: is a directory, expected a scene .toml file")
     if not p.is_file():
         raise InputError(f"{p}: no such scene file (bundled examples: {', '.join(list_examples())})")
-    text = p.read_bytes()
-    try:
-        doc = tomllib.loads(text.decode("utf-8"))
-    except UnicodeDecodeError as exc:
-        raise FormatError(p, f"not UTF-8 text: {exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        m = re.search(r"line (\d+)", str(exc))
-        raise FormatError(p, f"invalid TOML: {exc}", line=int(m.group(1)) if m else None) from None
-    return parse_scene(doc, path=p, seed=seed)
+    return parse_scene(read_toml(p), path=p, seed=seed)
 
 
 def parse_scene(doc: Mapping, *, path: str | os.PathLike | None = None, seed: int | None = None) -> Scene:
