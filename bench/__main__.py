@@ -1,9 +1,14 @@
-"""``python -m bench NAME [--quick] [--no-record]``: run a benchmark and its peers, print and record medians."""
+"""``python -m bench NAME [--quick] [--no-record] [--profile]``: run a benchmark and its peers, print and record
+medians; ``--profile`` instead profiles one case (the module's ``profile_case()``, else a quick run) with
+cProfile and writes the summary to ``bench/profiles/NAME.txt``."""
 from __future__ import annotations
 
 import argparse
+import cProfile
 import importlib
+import io
 import pkgutil
+import pstats
 import sys
 from pathlib import Path
 
@@ -20,6 +25,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("name", nargs="?", help="benchmark to run; omit to list them")
     parser.add_argument("--quick", action="store_true", help="small inputs, for a smoke test")
     parser.add_argument("--no-record", action="store_true", help="do not append to bench/RESULTS.md")
+    parser.add_argument("--profile", action="store_true",
+                        help="profile one case with cProfile; summary in bench/profiles/NAME.txt (nothing recorded)")
     args = parser.parse_args(argv)
     names = available()
     if not args.name:
@@ -29,6 +36,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"bench: unknown benchmark {args.name!r}; available: {', '.join(names)}", file=sys.stderr)
         return 2
     module = importlib.import_module(f"bench.bench_{args.name}")
+    if args.profile:
+        print(profile(args.name, module, quick=args.quick))
+        return 0
     result = module.run(quick=args.quick)
     rows, notes = (result if isinstance(result, tuple) else (result, []))
     if args.no_record or args.quick:
@@ -38,6 +48,32 @@ def main(argv: list[str] | None = None) -> int:
     for n in notes:
         print(f"note: {n}")
     return 0
+
+
+def profile(name: str, module, *, quick: bool = False, top: int = 30) -> str:
+    """Profile one case of a benchmark and write the summary (by own time, then cumulative) to a file.
+
+    A module may define ``profile_case(quick) -> (label, fn)``: ``fn()`` is called once untimed (compilation,
+    caches), then once under the profiler. Otherwise the whole quick run is profiled.
+    """
+    if hasattr(module, "profile_case"):
+        label, fn = module.profile_case(quick)
+        fn()
+    else:
+        label, fn = "quick run", lambda: module.run(quick=True)
+    prof = cProfile.Profile()
+    prof.enable()
+    fn()
+    prof.disable()
+    out = io.StringIO()
+    out.write(f"# profile of bench {name}: {label}\n\n")
+    stats = pstats.Stats(prof, stream=out)
+    stats.sort_stats("tottime").print_stats(top)
+    stats.sort_stats("cumulative").print_stats(top)
+    path = Path(__file__).parent / "profiles" / f"{name}.txt"
+    path.parent.mkdir(exist_ok=True)
+    path.write_text(out.getvalue())
+    return f"{path}: {label}\n" + "\n".join(out.getvalue().splitlines()[:top + 12])
 
 
 if __name__ == "__main__":

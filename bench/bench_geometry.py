@@ -45,6 +45,19 @@ def _pcl(case: str, tool: str, args: list[str], pattern: str, repeat: int, note:
     return Measurement(case, f"PCL {tool}", t, repeat, note or "compute time printed by the tool"), out
 
 
+#: What limits the normal-estimation targets, from ``python -m bench geometry --profile`` (printed with every run).
+ANALYSIS = [
+    "target unorganized normals <= 0.8 x Open3D (209k and 1M): the covariances and the eigen solver are now "
+    "parallel numba kernels (the eigen solver 6 x faster than the numpy one); by the profile the k-NN query "
+    "(pykdtree, k = 16) is about 70 % of the time, and by CPU time Open3D's whole estimate costs about what "
+    "pykdtree's query alone does. 0.8 x needs a faster exact k-NN with the covariance fused into it (see the "
+    "SPG benchmark's note).",
+    "target organized normals <= 1.0 x PCL: integral images in one parallel pass (10 channels, pixel-major) and "
+    "the window moments O(1) per pixel in another, window size scaled with depth, float64 throughout (the "
+    "window sums of squares lose about 6 digits to cancellation).",
+]
+
+
 def run(quick: bool = False):
     import mks.io
     from mks.frame import Frame
@@ -52,9 +65,14 @@ def run(quick: bool = False):
     from mks.geometry.normals import estimate_normals, estimate_normals_array
     from mks.geometry.ransac import fit_plane
 
+    import numba
+
     o3d = optional_import("open3d")
     rows: list[Measurement] = []
-    notes: list[str] = []
+    notes: list[str] = ANALYSIS + [
+        f"threads: mks numba kernels {numba.get_num_threads()}, pykdtree and Open3D their OpenMP default "
+        f"({os.cpu_count()} cores); PCL tools single-threaded; load average at start "
+        + " ".join(f"{v:.1f}" for v in os.getloadavg())]
     repeat = 2 if quick else 5
     scene = mks.io.read(SCENE).without_fields("rgb", "alpha")
     pts = np.asarray(scene.finite().xyz, dtype=np.float64)
@@ -92,6 +110,19 @@ def run(quick: bool = False):
     m, _ = _pcl(case, "pcl_normal_estimation", [str(unorg_pcd), str(tmp / "ne.pcd"), "-k", "16"],
                 r"Computed normals in ([\d.]+) ms", repeat)
     rows.append(m)
+    if not quick:
+        # About 1M points: five copies of the scene side by side (the same density, 2 m apart).
+        big = np.concatenate([pts + [2.0 * c, 0.0, 0.0] for c in range(5)])
+        case = f"normals k=16 ({len(big)} pts)"
+        rows.append(measure(case, "mks estimate_normals_array", lambda: estimate_normals_array(big, k=16),
+                            repeat=3, is_mks=True, note="oriented to the viewpoint"))
+        if o3d is not None:
+            pc_big = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(big))
+
+            def o3d_big():
+                p = o3d.geometry.PointCloud(pc_big)
+                p.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(16))
+            rows.append(measure(case, "Open3D estimate_normals", o3d_big, repeat=3, note="not oriented"))
 
     if not quick:
         case = "normals organized 640x480"
@@ -141,3 +172,12 @@ def run(quick: bool = False):
     rows.append(m)
     shutil.rmtree(tmp, ignore_errors=True)
     return rows, notes
+
+
+def profile_case(quick: bool = False):
+    """Unorganized k = 16 normals of the table scene's finite points (209k)."""
+    import mks.io
+    from mks.geometry.normals import estimate_normals_array
+
+    pts = np.asarray(mks.io.read(SCENE).finite().xyz, dtype=np.float64)
+    return f"normals k=16 ({len(pts)} pts)", lambda: estimate_normals_array(pts, k=16)

@@ -1,4 +1,5 @@
-"""PPF detection and 6-D pose: mks against OpenCV's ``cv2.ppf_match_3d.PPF3DDetector`` on the same cases.
+"""PPF detection and 6-D pose: mks against OpenCV's ``cv2.ppf_match_3d.PPF3DDetector`` on the same cases, and
+mks's correspondence-grouping method (``mks detect --method cg``) beside them.
 
 Cases, with ground truth from ``../shared/data`` (README there):
 
@@ -121,6 +122,37 @@ def run_opencv(model_pc: np.ndarray, scene_pc: np.ndarray, limit_s: float):
     return queue.get() if not queue.empty() else None
 
 
+def _run_cg(name, model_src, scene, T_true, repeat, notes) -> Measurement:
+    """The correspondence-grouping method (FPFH, geometric consistency, RANSAC, ICP) on the same case."""
+    from mks.models.local import CGDetector
+
+    out = {}
+
+    def pipeline():
+        det = CGDetector().fit(model_src)
+        out["det"], out["res"] = det, det.detect(scene)
+
+    row = measure(f"{name}: train+match+refine", "mks cg (FPFH)", pipeline, repeat=repeat, warmup=0, is_mks=True)
+    det, res = out["det"], out["res"]
+    m, s = det.model_, res.seconds
+    if res.instances:
+        rot, cen = errors(res.instances[0].T_scene_model, T_true, m.centroid, m.diameter)
+        ok = rot < 5 and cen < 0.05
+        notes.append(f"{name}: mks cg {'success' if ok else 'FAIL'}: rotation {rot:.2f} deg, centroid "
+                     f"{100 * cen:.2f} % of diameter, score {res.instances[0].score:.3f}; train {s['train']:.2f} s, "
+                     f"match {s['match']:.2f} s, refine {s['refine']:.2f} s (last run)")
+    else:
+        notes.append(f"{name}: mks cg FAIL: no instance")
+    return row
+
+
+#: k-d trees one ``PPFDetector.detect`` call built before the index was passed down (every stage built its own:
+#: normal estimation, orientation, each ICP refinement, verification), counted at commit 03c0e20 by wrapping
+#: cKDTree and pykdtree construction. The bench reports the count of the current code beside it.
+TREE_BUILDS_BEFORE = {"milk": 7, "bun0_bun4": 8, "milk_moved": 8, "bun000": 11, "bun045": 9,
+                      "mosd_learn0_object2": 10, "mosd_learn25_object3": 13, "mosd_learn33_object2": 8}
+
+
 def run(quick: bool):
     from mks.models.ppf import PPFDetector
     from mks.models.ppf.cloud import prepare_cloud
@@ -154,6 +186,9 @@ def run(quick: bool):
                          f"{scene.n} points")
         else:
             notes.append(f"{name}: mks FAIL: no instance")
+        notes.append(f"{name}: k-d tree builds per detect call: {res.tree_builds} "
+                     f"(before the index was passed down: {TREE_BUILDS_BEFORE.get(name, 'not counted')})")
+        rows.append(_run_cg(name, model_src, scene, T_true, repeat, notes))
         if name == "milk":
             rows.append(measure("milk: 307k-point organized scene, match+refine only", "mks",
                                 lambda: det.detect(scene), repeat=repeat, warmup=0, is_mks=True))

@@ -75,6 +75,22 @@ def _wall(fn) -> float:
     return time.perf_counter() - t0
 
 
+#: What limits the organized-pipeline targets, from ``python -m bench segmentation --profile`` (printed with every
+#: run; the split below is from a profile at load average about 2).
+ANALYSIS = [
+    "target tabletop >= 30 frames/s with normals: the profile splits one frame (about 200 ms at load 2) into "
+    "organized normals about 100 ms (eigen solver 50, integral image 18, window moments 13, window sizes 19, "
+    "orientation 16; numba, parallel), multi-plane segmentation about 40 ms, the hull and stack-level tests "
+    "about 30 ms (numba point-in-polygon, was 100 ms) and the object components. 30 frames/s needs the normals "
+    "only where they are used (the plane comparator at every second pixel, as PCL's organized multi-plane "
+    "segmentation does) and the window sums, the eigen solver and the plane comparator fused in one pass.",
+    "target multi-plane >= 60 frames/s (normals given): the plane comparator (numpy passes over shifted planes), "
+    "the union-find (one numba pass), one ndimage.label per plane in the refinement and one hull per plane; "
+    "60 frames/s needs the comparator and the union-find fused into one numba pass and the refinement grown "
+    "for all planes in one labelling.",
+]
+
+
 def run(quick: bool = False):
     import mks.io
     from mks.frame import Frame
@@ -83,9 +99,12 @@ def run(quick: bool = False):
     from mks.geometry.planes import segment_planes, with_normals
     from mks.geometry.tabletop import segment_tabletop
 
-    rows, notes = [], []
+    import numba
+
+    rows, notes = [], list(ANALYSIS)
     notes.append("load average at start (1/5/15 min): " + " ".join(f"{v:.1f}" for v in os.getloadavg())
-                 + f" on {os.cpu_count()} cores (other jobs share the machine: timings are upper bounds)")
+                 + f" on {os.cpu_count()} cores (other jobs share the machine: timings are upper bounds); "
+                 f"numba kernels on {numba.get_num_threads()} threads")
     repeat = 3 if quick else 7
     scene = mks.io.read(DATA / "mosd" / "learn0.pcd")
     with_nrm, _ = with_normals(scene)
@@ -160,3 +179,12 @@ def run(quick: bool = False):
         notes += mosd_quality(SCENES, organized=False)
     notes += terrain_quality(SAMPLES[2:3] if quick else SAMPLES)
     return rows, notes
+
+
+def profile_case(quick: bool = False):
+    """Tabletop segmentation of mOSD learn0 (640x480), normals estimated."""
+    import mks.io
+    from mks.geometry.tabletop import segment_tabletop
+
+    scene = mks.io.read(DATA / "mosd" / "learn0.pcd")
+    return "tabletop (640x480, with normal estimation)", lambda: segment_tabletop(scene)

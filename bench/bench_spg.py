@@ -2,15 +2,18 @@
 
 Peers: scipy cKDTree (build + k-NN query, alone, with symmetric CSR assembly, and with the queries issued in the
 tree's leaf order), pykdtree, scikit-learn ``kneighbors_graph`` and Open3D's tensor KNN (build + query). The input
-is shuffled (uniform random), so query order matters: mks queries cell by cell. Every implementation runs single-threaded (workers=1,
-n_jobs=1, OMP_NUM_THREADS=1 for pykdtree/Open3D when the caller sets it). The finite threshold is 0.7 x the
-expected 12-NN radius of a uniform cloud, so that many rows have fewer than 12 neighbours within T.
+is shuffled (uniform random), so query order matters: mks queries cell by cell. Every implementation may use all
+the machine's cores (workers=-1, n_jobs=-1; pykdtree and Open3D use their OpenMP default), and each row says how
+many threads that is. The finite threshold is 0.7 x the expected 12-NN radius of a uniform cloud, so that many
+rows have fewer than 12 neighbours within T.
 
-Targets: mks SPG <= 1.1 x the fastest raw k-NN peer in the same case; peak memory <= 1.5 x (CSR result + tree).
+Targets: mks SPG <= 1.0 x the fastest raw k-NN peer in the same case; peak memory <= 1.2 x the raw k-NN result
+arrays (N x (m + 1) distances and indices, float64 and int64).
 """
 from __future__ import annotations
 
 import math
+import os
 import tracemalloc
 
 import numpy as np
@@ -30,7 +33,7 @@ def _scipy_csr(X, T):
     from scipy.spatial import cKDTree
 
     n = len(X)
-    d, i = cKDTree(X).query(X, M + 1, distance_upper_bound=T)
+    d, i = cKDTree(X).query(X, M + 1, distance_upper_bound=T, workers=-1)
     d, i = d[:, 1:], i[:, 1:]
     ok = i < n
     rows = np.repeat(np.arange(n), ok.sum(axis=1))
@@ -43,16 +46,10 @@ def _tree_order_query(X, T):
     from scipy.spatial import cKDTree
 
     tree = cKDTree(X)
-    d, i = tree.query(X[tree.indices], M + 1, distance_upper_bound=T)
+    d, i = tree.query(X[tree.indices], M + 1, distance_upper_bound=T, workers=-1)
     out_d, out_i = np.empty_like(d), np.empty_like(i)
     out_d[tree.indices], out_i[tree.indices] = d, i
     return out_d, out_i
-
-
-def _tree_bytes(n: int, k: int) -> int:
-    """cKDTree's own memory (its C++ allocations are invisible to tracemalloc): a copy of the data, the index
-    array and about 2n/leafsize nodes of ~100 bytes."""
-    return n * k * 8 + n * 8 + (2 * n // 16) * 100
 
 
 def _peak_bytes(fn) -> int:
@@ -64,6 +61,20 @@ def _peak_bytes(fn) -> int:
         tracemalloc.stop()
 
 
+#: What limits the targets that a run may miss, from ``python -m bench spg --profile`` (printed with every run).
+ANALYSIS = [
+    "target SPG <= 1.0 x the fastest raw k-NN: mks runs the same k-NN (pykdtree, m + 2 neighbours, issued in "
+    "locality order) and then certifies ties, forms the symmetric union and its weights; by the profile (100k, "
+    "T = inf) the tree queries are about half of the time, the exact distances and tie check about 10 %, the "
+    "union assembly (numba; parallel where the work is per row) about 25 %. A raw k-NN peer does only the first "
+    "part, so 1.0 x needs a k-NN faster than the peers' by the assembly's share: one fused kernel (k-NN, out-set "
+    "and union in a pass over leaf-ordered points). A numba k-d tree written for this was exact but took 1.5 x "
+    "pykdtree's CPU time per query, so it was not kept.",
+    "target peak memory <= 1.2 x the raw k-NN result arrays: the out-sets go into one buffer, the queries run "
+    "in 8k-row chunks and every temporary is released before the next is made (numbers below).",
+]
+
+
 def run(quick: bool = False):
     from scipy.spatial import cKDTree
     from sklearn.neighbors import kneighbors_graph
@@ -73,7 +84,12 @@ def run(quick: bool = False):
     pykdtree = optional_import("pykdtree.kdtree")
     o3d = optional_import("open3d")
     rows: list[Measurement] = []
-    notes: list[str] = []
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    notes: list[str] = [f"threads: every row may use all {cores} cores (mks workers=-1: tree queries on {cores} "
+                        f"threads, graph assembly in parallel where the work is per row); load average at start "
+                        + " ".join(f"{v:.1f}" for v in os.getloadavg())]
+    th = f"{cores} threads"
+    notes += ANALYSIS
     sizes = [20_000] if quick else [100_000, 1_000_000]
     rng = np.random.default_rng(0)
     proximity_graph(rng.random((2000, 3)), m=M)  # compile the numba kernels outside the timings
@@ -83,22 +99,23 @@ def run(quick: bool = False):
         for label, T in (("T=inf", math.inf), (f"T={_threshold(n):.4g}", _threshold(n))):
             case = f"SPG {n // 1000}k pts, m={M}, {label}"
             kw = dict(repeat=repeat, warmup=warmup)
-            rows.append(measure(case, "mks proximity_graph", lambda: proximity_graph(X, m=M, threshold=T),
-                                is_mks=True, **kw))
+            rows.append(measure(case, "mks proximity_graph",
+                                lambda: proximity_graph(X, m=M, threshold=T, workers=-1), is_mks=True, note=th, **kw))
             rows.append(measure(case, "scipy cKDTree build+query (raw k-NN)",
-                                lambda: cKDTree(X).query(X, M + 1, distance_upper_bound=T), **kw))
-            rows.append(measure(case, "scipy cKDTree + CSR assembly", lambda: _scipy_csr(X, T), **kw))
+                                lambda: cKDTree(X).query(X, M + 1, distance_upper_bound=T, workers=-1), note=th, **kw))
+            rows.append(measure(case, "scipy cKDTree + CSR assembly", lambda: _scipy_csr(X, T), note=th, **kw))
             rows.append(measure(case, "scipy cKDTree build+query in tree order (raw k-NN)",
-                                lambda: _tree_order_query(X, T), **kw))
+                                lambda: _tree_order_query(X, T), note=th, **kw))
             if pykdtree is not None:
                 rows.append(measure(case, "pykdtree build+query (raw k-NN)",
                                     lambda: pykdtree.KDTree(X).query(
-                                        X, M + 1, distance_upper_bound=None if math.isinf(T) else T), **kw))
+                                        X, M + 1, distance_upper_bound=None if math.isinf(T) else T),
+                                    note=f"OpenMP, {cores} threads", **kw))
             else:
                 rows.append(measure(case, "pykdtree", None, note="not installed"))
             if math.isinf(T):
                 rows.append(measure(case, "sklearn kneighbors_graph",
-                                    lambda: kneighbors_graph(X, M, mode="distance", n_jobs=1), **kw))
+                                    lambda: kneighbors_graph(X, M, mode="distance", n_jobs=-1), note=th, **kw))
             if o3d is not None:
                 def o3d_knn():
                     nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(X))
@@ -107,14 +124,24 @@ def run(quick: bool = False):
                         return nns.knn_search(o3d.core.Tensor(X), M + 1)
                     nns.hybrid_index(T)
                     return nns.hybrid_search(o3d.core.Tensor(X), T, M + 1)
-                rows.append(measure(case, "Open3D NearestNeighborSearch (raw k-NN)", o3d_knn, **kw))
+                rows.append(measure(case, "Open3D NearestNeighborSearch (raw k-NN)", o3d_knn,
+                                    note="default threads", **kw))
             else:
                 rows.append(measure(case, "Open3D", None, note="not installed"))
             G = proximity_graph(X, m=M, threshold=T)
             csr = G.data.nbytes + G.indices.nbytes + G.indptr.nbytes
             peak = _peak_bytes(lambda: proximity_graph(X, m=M, threshold=T))
-            tree = _tree_bytes(n, 3)
-            notes.append(f"{case}: {G.nnz // 2} edges; peak traced memory {peak / 2**20:.0f} MiB = "
-                         f"{peak / (csr + tree):.2f} x (CSR {csr / 2**20:.0f} MiB + tree {tree / 2**20:.0f} MiB)")
+            knn = n * (M + 1) * (8 + 8)
+            notes.append(f"{case}: {G.nnz // 2} edges; peak traced memory {peak / 2**20:.1f} MiB = "
+                         f"{peak / knn:.2f} x the raw k-NN result arrays ({knn / 2**20:.1f} MiB) = "
+                         f"{peak / csr:.2f} x the CSR result ({csr / 2**20:.1f} MiB); trees' C memory not traced")
             del G
     return rows, notes
+
+
+def profile_case(quick: bool = False):
+    """The SPG of 100k (quick: 20k) uniform points, m = 12, T = inf."""
+    from mks.spatial.graph import proximity_graph
+
+    X = np.random.default_rng(0).random((20_000 if quick else 100_000, 3))
+    return f"SPG {len(X)} pts, m={M}, T=inf", lambda: proximity_graph(X, m=M)

@@ -1,4 +1,4 @@
-"""The benchmark harness: timing with medians, optional peers, ratios, and the RESULTS.md log.
+"""The benchmark harness: timing with medians, optional peers, ratios, and RESULTS.md (latest run of each).
 
 A benchmark is a module ``bench/bench_NAME.py`` with a function ``run(quick: bool) -> list[Measurement]``. For each
 case it times mks and every peer that imports, in the same process and run. Peers that are missing are skipped
@@ -109,25 +109,86 @@ def _fmt_s(s: float) -> str:
     return f"{s:.2f} s"
 
 
+def threads() -> str:
+    """The threads a benchmark may use: the CPUs this process may run on and the thread-pool settings."""
+    try:
+        usable = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        usable = os.cpu_count() or 1
+    limits = [f"{k}={os.environ[k]}" for k in ("OMP_NUM_THREADS", "NUMBA_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+              if k in os.environ]
+    return f"{usable} usable CPUs" + (f" ({', '.join(limits)})" if limits else "")
+
+
+def _revision() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                              cwd=Path(__file__).parent, timeout=5).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return ""
+
+
+HEADER = ("# Benchmark results\n\nThe latest run of each benchmark, one section each, written by "
+          "`python -m bench NAME` (a new run replaces its benchmark's section; git keeps the history). Medians "
+          "of repeated runs in one process, peers in the same run.\n")
+
+
+def split_sections(text: str) -> tuple[str, list[tuple[str, str]]]:
+    """The text before the first ``## `` heading, and ``(benchmark name, section text)`` for each section."""
+    head, sections = [], []
+    for line in text.splitlines(keepends=True):
+        if line.startswith("## "):
+            name = line[3:].split(" — ")[0].strip()
+            sections.append((name, [line]))
+        elif sections:
+            sections[-1][1].append(line)
+        else:
+            head.append(line)
+    return "".join(head), [(n, "".join(lines).rstrip("\n") + "\n") for n, lines in sections]
+
+
+def replace_section(text: str, name: str, section: str) -> str:
+    """``text`` with the section of benchmark ``name`` replaced by ``section`` (appended when new).
+
+    Only the latest section of each benchmark is kept: older copies of ``name`` are dropped, and the new one takes
+    the place of the first.
+    """
+    head, sections = split_sections(text)
+    out, placed = [], False
+    for n, body in sections:
+        if n != name:
+            out.append(body)
+        elif not placed:
+            out.append(section)
+            placed = True
+    if not placed:
+        out.append(section)
+    return (head.rstrip("\n") + "\n\n" if head.strip() else HEADER + "\n") + "\n".join(out)
+
+
+def collapse(text: str) -> str:
+    """Keep only the last section of each benchmark, at the place of its first section."""
+    head, sections = split_sections(text)
+    latest = dict(sections)
+    order = list(dict.fromkeys(n for n, _ in sections))
+    return (head.rstrip("\n") + "\n\n" if head.strip() else HEADER + "\n") + "\n".join(latest[n] for n in order)
+
+
 def record(name: str, rows: list[Measurement], *, command: str, notes: list[str] = (), path: Path = RESULTS) -> str:
-    """Append a dated section with the machine, command and table to RESULTS.md; return the table."""
+    """Write benchmark ``name``'s section (machine, threads, revision, command, table) into RESULTS.md.
+
+    The section replaces the benchmark's previous one, so the file holds the latest run of each benchmark.
+    Returns the table.
+    """
     table = format_table(rows)
     stamp = _dt.datetime.now().strftime("%Y-%m-%d %H:%M")
-    try:
-        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                             cwd=Path(__file__).parent, timeout=5).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        rev = ""
-    section = [f"\n## {name} — {stamp}", "", f"- machine: {machine()}", f"- command: `{command}`"]
-    if rev:
-        section.append(f"- revision: {rev}")
+    rev = _revision()
+    section = [f"## {name} — {stamp}", "", f"- machine: {machine()}", f"- threads: {threads()}",
+               f"- revision: {rev or 'unknown'}", f"- command: `{command}`"]
     section += [f"- {n}" for n in notes]
     section += ["", table, ""]
-    if not path.exists():
-        path.write_text("# Benchmark results\n\nEach section is appended by `python -m bench NAME`; medians of "
-                        "repeated runs in one process, peers in the same run.\n")
-    with open(path, "a") as fh:
-        fh.write("\n".join(section))
+    text = path.read_text() if path.exists() else HEADER
+    path.write_text(replace_section(text, name, "\n".join(section)))
     return table
 
 

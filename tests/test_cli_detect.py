@@ -25,16 +25,18 @@ def pcl(shared_data):
 def test_train_then_detect_json(tmp_path, pcl, capsys):
     """Oracle: the data README (milk's pose in the scene is the identity, exactly one instance) and the JSON
     layout the issue specifies."""
-    model = tmp_path / "milk.npz"
+    model = tmp_path / "milk.ppf.npz"
     assert main(["train", str(pcl / "milk.pcd"), "--out", str(model)]) == 0
     assert "model points" in capsys.readouterr().out
     assert main(["detect", "--model", str(model), "--scene", str(pcl / "milk_cartoon_all_small_clorox.pcd"),
                  "--json", "-"]) == 0
     out = json.loads(capsys.readouterr().out)
-    assert set(out) == {"instances", "seconds"} and set(out["seconds"]) == {"train", "match", "refine"}
+    assert set(out) == {"instances", "seconds", "verification"} and set(out["seconds"]) == {"train", "match",
+                                                                                           "refine"}
+    assert out["verification"] == "occlusion"  # the organized scene has its sensor: occlusion-aware by default
     assert len(out["instances"]) == 1
     inst = out["instances"][0]
-    assert set(inst) == {"T_scene_model", "score", "inlier_fraction"}
+    assert set(inst) == {"T_scene_model", "score", "inlier_fraction", "plain_score", "occlusion"}
     T = np.array(inst["T_scene_model"])
     assert T.shape == (4, 4) and np.allclose(T[3], [0, 0, 0, 1])
     assert rotation_angle_deg(T, np.eye(4)) < 5 and np.linalg.norm(T[:3, 3]) < 0.01
@@ -57,7 +59,7 @@ def test_model_scale_json_file_and_refusals(tmp_path, pcl, capsys):
     assert main(args) == 2
     assert "already exists" in capsys.readouterr().err
     assert main(args + ["--force"]) == 0
-    trained = tmp_path / "m.npz"
+    trained = tmp_path / "m.ppf.npz"
     assert main(["train", str(mm), "--out", str(trained), "--model-scale", "0.001"]) == 0
     assert main(["train", str(mm), "--out", str(trained)]) == 2
     assert "already exists" in capsys.readouterr().err

@@ -136,7 +136,7 @@ def test_convert_errors(capsys, tmp_path):
     assert status == 2 and "PLY takes one of" in err
     status, _, err = run(capsys, "convert", str(tmp_path / "missing.pcd"), str(tmp_path / "x.ply"))
     assert status == 2 and "no such file" in err
-    status, _, err = run(capsys, "convert", str(sample_path()), str(tmp_path / "x.las"))
+    status, _, err = run(capsys, "convert", str(sample_path()), str(tmp_path / "x.obj"))
     assert status == 2 and "unknown file extension" in err
 
 

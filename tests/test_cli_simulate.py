@@ -116,7 +116,7 @@ def test_refuses_to_overwrite_without_force(tmp_path, capsys):
     (["--example", "drc", "--sensor", "rgbd", "--set", "zoom=2", "--out", "x.pcd"], "no setting 'zoom'"),
     (["--example", "drc", "--sensor", "rgbd", "--set", "width=10.5", "--out", "x.pcd"], "integer"),
     (["--example", "drc", "--sensor", "rgbd", "--pose", "1,2,3", "--out", "x.pcd"], "--pose"),
-    (["--example", "drc", "--sensor", "rgbd", "--out", "x.xyz"], "extension"),
+    (["--example", "drc", "--sensor", "rgbd", "--out", "x.obj"], "extension"),
     (["--example", "drc", "--sensor", "rgbd", "--out", "x.json"], "sidecar"),
 ])
 def test_bad_arguments_are_clear_errors(tmp_path, monkeypatch, capsys, args, message):

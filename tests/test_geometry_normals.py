@@ -267,3 +267,30 @@ def test_flat_mask_organized():
     with pytest.raises(InputError, match="tolerance"):
         flat_mask(img.reshape(-1, 3), tolerance=-1)
 
+
+
+def test_organized_covariances_equal_brute_force_windows(rng):
+    """The integral-image kernel gives each pixel's window covariance (depth-dependent windows, holes, depth
+    steps) as a direct sum over the window does, and NaN exactly where the window is too empty."""
+    from mks.geometry.normals import organized_covariances, organized_window_sizes
+
+    h, w = 23, 31
+    img = np.dstack([*np.meshgrid(np.linspace(-0.3, 0.3, w), np.linspace(-0.2, 0.2, h)),
+                     1.0 + 0.5 * rng.random((h, w))])
+    img[:, 20:, 2] += 0.4  # a depth step: windows must not cross it
+    img[rng.random((h, w)) < 0.15] = np.nan
+    cov = organized_covariances(img, window=2, max_window=4, min_valid=0.3)
+    valid = np.isfinite(img).all(axis=2)
+    rng_img = np.where(valid, np.linalg.norm(np.where(valid[..., None], img, 0.0), axis=2), np.nan)
+    r = organized_window_sizes(rng_img, window=2, max_window=4)
+    for i in range(h):
+        for j in range(w):
+            k = r[i, j]
+            win = img[max(i - k, 0):i + k + 1, max(j - k, 0):j + k + 1].reshape(-1, 3)
+            win = win[np.isfinite(win).all(axis=1)]
+            got = cov[i * w + j]
+            if not valid[i, j] or len(win) < max(3, 0.3 * (2 * k + 1) ** 2):
+                assert np.isnan(got).all()
+                continue
+            c = np.cov(win.T, bias=True)
+            assert np.allclose(got, c[[0, 0, 0, 1, 1, 2], [0, 1, 2, 1, 2, 2]], rtol=1e-9, atol=1e-12)

@@ -205,10 +205,12 @@ def test_sample_mesh_bad_input():
 def test_dispatch_by_extension_and_errors(tmp_path, rng):
     frame = Frame.from_xyz(rng.normal(size=(5, 3)).astype(np.float32))
     for ext in mks.io.FORMATS:
+        if mks.io.FORMATS[ext] in mks.io.READ_ONLY:
+            continue
         out = mks.io.write(frame, tmp_path / f"f{ext.upper()}")
         assert mks.io.read(out).meta["format"] == ext[1:]
-    with pytest.raises(InputError, match="unknown file extension '.xyz'"):
-        mks.io.write(frame, tmp_path / "f.xyz")
+    with pytest.raises(InputError, match="unknown file extension '.obj'"):
+        mks.io.write(frame, tmp_path / "f.obj")
     with pytest.raises(InputError, match="cannot be written with encoding 'binary'"):
         mks.io.write(frame, tmp_path / "g.csv", encoding="binary")
     with pytest.warns(UserWarning, match="cannot hold don't-care marks of field"):

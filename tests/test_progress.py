@@ -38,3 +38,39 @@ def test_stages_hand_over_from_the_activity(monkeypatch):
     stages = Stages(["a"], desc="demo")
     assert Activity._current is None and act._stop.is_set()
     stages.close()
+
+
+def test_stage_timer_records_each_stage_and_advances_the_bar():
+    """Oracle: a scripted clock (each stage's time is the clock's difference across it)."""
+    from mks.progress import StageTimer
+
+    class Bar:
+        def __init__(self):
+            self.done = []
+
+        def step(self, name):
+            bar = self
+
+            class _Step:
+                def __enter__(self):
+                    return self
+
+                def __exit__(self, *exc):
+                    bar.done.append(name)
+                    return False
+
+            return _Step()
+
+    bar = Bar()
+    timer = StageTimer(bar, clock=iter([0.0, 1.5, 2.0, 2.25, 3.0, 4.0]).__next__)
+    with timer.stage("acquire"):
+        pass
+    with timer.stage("detect"):
+        pass
+    try:
+        with timer.stage("acquire"):
+            raise RuntimeError("recorded anyway")
+    except RuntimeError:
+        pass
+    assert timer.seconds == {"acquire": 2.5, "detect": 0.25} and list(timer.seconds) == ["acquire", "detect"]
+    assert timer.total == 2.75 and bar.done == ["acquire", "detect", "acquire"]

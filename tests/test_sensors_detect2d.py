@@ -13,9 +13,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mks.errors import ConfigError
-from mks.sensors.detect2d import RegionSettings, find_regions
-from mks.sensors.physical import make_driver
-from mks.sensors.scene2d import Shape2D, render
+from mks.geometry.detect2d import RegionSettings, find_regions
+from mks.sensors.registry import make_driver
+from mks.sim.scene2d import Shape2D, render
 
 S = RegionSettings(radius_unit=1.0)
 

@@ -14,10 +14,11 @@ import mks.io
 from mks.errors import ConfigError
 from mks.frame import Frame
 from mks.schema import FieldSchema
-from mks.sensors import programs
+from mks.sensors import programs, registry
 from mks.sensors.kernel import Kernel, SensorUnavailable
 from mks.sensors.logical import Alternate, LogicalSensor
-from mks.sensors.physical import FileDriver, PhysicalSensor
+from mks.sensors.drivers.file import FileDriver
+from mks.sensors.physical import PhysicalSensor
 from mks.sensors.programs import Program, Request, same_as_input
 from mks.sensors.spec import parse_spec
 
@@ -279,8 +280,7 @@ def test_plugin_programs_from_entry_points(tmp_path, monkeypatch):
     """))
     monkeypatch.syspath_prepend(str(tmp_path))
     ep = importlib.metadata.EntryPoint("plugin_double", "mks_test_plugin:PROGRAM", programs.ENTRY_POINT_GROUP)
-    monkeypatch.setattr(programs, "entry_points", lambda group: [ep] if group == programs.ENTRY_POINT_GROUP else [])
-    monkeypatch.setitem(programs._LOADED, "entry_points", False)
+    registry.PROGRAMS.add_entry_points([ep])
     try:
         assert programs.get("plugin_double").name == "plugin_double"
         _write(tmp_path / "a.npz", 4, intensity=1.5)

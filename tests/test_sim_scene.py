@@ -34,7 +34,7 @@ size = [4.0, 4.0]
 name = "table"
 primitive = "box"
 size = [1.0, 0.6, 0.7]
-pose = { xyz = [0.0, 0.0, 0.35] }
+pose = { translation = [0.0, 0.0, 0.35] }
 """
 
 
@@ -48,7 +48,7 @@ primitive = "cylinder"
 radius = 0.03
 height = 0.12
 color = [200, 10, 10]
-pose = { xyz = [0.1, 0.2, 0.76], rpy_deg = [0, 0, 90] }
+pose = { translation = [0.1, 0.2, 0.76], rpy_deg = [0, 0, 90] }
 
 [[object]]
 name = "donut"
@@ -63,7 +63,7 @@ name = "cone"
 primitive = "cone"
 radius = 0.05
 height = 0.1
-pose = { xyz = [-0.3, 0, 0.7], quat_xyzw = [0, 0, 0.7071068, 0.7071068] }
+pose = { translation = [-0.3, 0, 0.7], quaternion_xyzw = [0, 0, 0.7071068, 0.7071068] }
 """)
     s = load_scene(p)
     assert s.names == ["floor", "table", "can", "donut", "cone"]
@@ -170,7 +170,9 @@ def test_bundled_examples_load():
     ('[[object]]\nname = "x"\nlibrary = "spanner"\n', "key 'library'"),
     ('[[object]]\nname = "x"\nlibrary = "stairs"\nparams = { treads = 3 }\n', "key 'params'"),
     ('[[object]]\nname = "x"\nprimitive = "sphere"\nradius = 0.1\nplace = { on = "nowhere" }\n', "key 'on'"),
-    ('[[object]]\nname = "x"\nprimitive = "sphere"\nradius = 0.1\npose = { xyz = [0, 0] }\n', "key 'xyz'"),
+    ('[[object]]\nname = "x"\nprimitive = "sphere"\nradius = 0.1\npose = { translation = [0, 0] }\n', "key 'translation'"),
+    ('[[object]]\nname = "x"\nprimitive = "sphere"\nradius = 0.1\npose = { xyz = [0, 0, 1] }\n',
+     "unknown key 'xyz' (did you mean"),
     ('[[object]]\nname = "x"\nprimitive = "sphere"\nradius = 0.1\npose = { matrix = [[2, 0, 0, 0], [0, 1, 0, 0], '
      '[0, 0, 1, 0], [0, 0, 0, 1]] }\n', "key 'matrix'"),
     ('[[object]]\nname = "x"\nprimitive = "sphere"\nradius = 0.1\ncount = 2\n', "key 'count'"),
@@ -212,11 +214,11 @@ def test_missing_scene_and_unknown_example():
 @given(st.one_of(st.text(max_size=5), st.integers(), st.lists(st.floats(allow_nan=True), max_size=5),
                  st.booleans(), st.dictionaries(st.text(max_size=3), st.integers(), max_size=2)))
 def test_any_bad_pose_value_is_a_config_error(value):
-    """Property: a pose xyz that is not 3 finite numbers always gives a ConfigError naming the key."""
+    """Property: a pose translation that is not 3 finite numbers always gives a ConfigError naming the key."""
     if (isinstance(value, list) and len(value) == 3 and all(np.isfinite(v) for v in value)):
         return
-    doc = {"object": [{"name": "a", "primitive": "sphere", "radius": 0.1, "pose": {"xyz": value}}]}
-    with pytest.raises(ConfigError, match="xyz"):
+    doc = {"object": [{"name": "a", "primitive": "sphere", "radius": 0.1, "pose": {"translation": value}}]}
+    with pytest.raises(ConfigError, match="translation"):
         parse_scene(doc)
 
 
@@ -224,11 +226,12 @@ def test_any_bad_pose_value_is_a_config_error(value):
 @given(st.floats(-3, 3), st.floats(-3, 3), st.floats(-3, 3), st.floats(-180, 180), st.floats(-89, 89),
        st.floats(-180, 180))
 def test_pose_round_trip(x, y, z, roll, pitch, yaw):
-    """Property: a pose written as xyz + rpy_deg is the matrix scipy builds from the same fixed-axis angles."""
+    """Property: a pose written as translation + rpy_deg is the matrix scipy builds from the same fixed-axis
+    angles."""
     from scipy.spatial.transform import Rotation
 
     doc = {"object": [{"name": "a", "primitive": "sphere", "radius": 0.1,
-                       "pose": {"xyz": [x, y, z], "rpy_deg": [roll, pitch, yaw]}}]}
+                       "pose": {"translation": [x, y, z], "rpy_deg": [roll, pitch, yaw]}}]}
     T = parse_scene(doc).objects[0].T_world_object
     np.testing.assert_allclose(T[:3, 3], [x, y, z])
     R = Rotation.from_euler("ZYX", [yaw, pitch, roll], degrees=True).as_matrix()  # intrinsic z-y-x = fixed x-y-z

@@ -164,3 +164,31 @@ def test_big_batch_path_with_masked_dead_points(rng):
     D, I = index.knn(Q, 8)
     sD, sI = KDIndex(index.points(), backend="scipy").knn(Q, 8)
     assert np.array_equal(D, sD) and np.array_equal(I, ids[sI])
+
+
+def test_batched_changes_equal_rebuild_with_transient_points_and_duplicates(rng):
+    """Changes recorded between queries are applied together: points inserted and deleted in one batch, copies
+    of live points and deletes of old points give the graph of the survivors (and ids stay insertion numbers)."""
+    graph = DynamicProximityGraph(3, m=5, buffer_size=8)
+    P0 = np.round(rng.random((400, 3)) * 8) / 8  # a lattice: ties and duplicates
+    live = {int(i): p for i, p in zip(graph.insert(P0), P0)}
+    for step in range(6):
+        for t in range(40):
+            p = P0[rng.integers(len(P0))] if t % 3 == 0 else np.round(rng.random(3) * 8) / 8
+            i = int(graph.insert(p)[0])
+            assert i == 400 + 40 * step + t  # insertion numbers, transient ones included
+            live[i] = p
+            if t % 4 == 1:  # transient: gone before the batch is applied
+                graph.delete(i)
+                del live[i]
+            victim = int(rng.choice(sorted(live)))
+            graph.delete(victim)
+            del live[victim]
+        assert len(graph) == len(live)
+        with pytest.raises(InputError, match="not a live point"):
+            graph.delete(victim)
+        G, ids = graph.to_csr()
+        assert ids.tolist() == sorted(live)
+        S = proximity_graph(np.array([live[i] for i in ids.tolist()]), m=5)
+        assert np.array_equal(G.indptr, S.indptr) and np.array_equal(G.indices, S.indices)
+        assert np.array_equal(G.data, S.data)

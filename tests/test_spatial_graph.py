@@ -16,7 +16,7 @@ from _spatial_oracle import brute_distances, brute_spg
 from mks.errors import ConfigError, InputError
 from mks.frame import Frame
 from mks.spatial.graph import ExcludedRowsWarning, connected_components, edge_pattern, frame_proximity_graph, \
-    key_matrix, neighbor_lists, proximity_graph
+    key_matrix, location_graph, neighbor_lists, proximity_graph
 from mks.spatial.kdtree import KDIndex
 
 
@@ -225,3 +225,95 @@ def test_masked_knn_equals_knn_on_the_rest(rng):
     assert np.array_equal(D, d) and np.array_equal(I, keep[i])
     with pytest.raises(InputError, match="pykdtree"):
         KDIndex(X, backend="scipy").knn(X[:2], 2, mask=mask)
+
+
+# ------------------------------------------------------------------------------------- coincident rows
+def _brute_rows_from_locations(H, node, n):
+    """The row adjacency that a location graph stands for (same location, or adjacent locations)."""
+    A = np.zeros((n, n), dtype=bool)
+    ok = node >= 0
+    same = (node[:, None] == node[None, :]) & ok[:, None] & ok[None, :]
+    A |= same
+    Hd = _adjacency(H)
+    for i in np.flatnonzero(ok):
+        A[i, ok] |= Hd[node[i], node[ok]]
+    np.fill_diagonal(A, False)
+    return A
+
+
+def test_heavily_duplicated_cloud_equals_brute_force(rng):
+    """120 locations, each repeated 1-12 times in shuffled order: the graph equals the definition for m below,
+    at and above the copy counts (ties at distance 0 all in), with and without T."""
+    base = rng.random((120, 3))
+    base[:10, 0] = 0.0
+    X = np.repeat(base, rng.integers(1, 13, size=120), axis=0)
+    X = X[rng.permutation(len(X))]
+    X[(X[:, 0] == 0.0) & (rng.random(len(X)) < 0.5), 0] = -0.0  # negative zeros are the same location
+    for m, T in ((1, math.inf), (5, 0.12), (12, math.inf), (30, 0.12)):
+        A, D = brute_spg(X, m, T)
+        G = proximity_graph(X, m=m, threshold=T)
+        assert np.array_equal(_adjacency(G), A), (m, T)
+        assert np.array_equal(G.toarray()[A], D[A])
+        H, node, mult = location_graph(X, m=m, threshold=T)
+        assert np.array_equal(_brute_rows_from_locations(H, node, len(X)), A)
+        assert mult.sum() == len(X) and len(mult) == 120
+
+
+def test_identical_points_are_one_location_and_a_complete_graph():
+    """1500 copies of one point: every pair is an edge (distance 0 <= r_m = 0), built without tie searches."""
+    X = np.full((1500, 3), 0.25)
+    G = proximity_graph(X, m=8)
+    assert G.nnz == 1500 * 1499 and np.all(G.data == 0.0)
+    assert neighbor_lists(G)[7].tolist() == [j for j in range(1500) if j != 7]
+    H, node, mult = location_graph(X, m=8)
+    assert H.shape == (1, 1) and H.nnz == 0 and mult.tolist() == [1500] and np.all(node == 0)
+
+
+def test_100k_identical_points_refused_before_allocation_and_compact_form_exact():
+    """100,000 copies of one point: the row graph would have 5e9 edges, refused at once with a clear error;
+    the location graph is exact and tiny."""
+    X = np.zeros((100_000, 3))
+    with pytest.raises(InputError, match=r"4,999,950,000 edges.*max_edges"):
+        proximity_graph(X, m=8)
+    H, node, mult = location_graph(X, m=8)
+    assert H.shape == (1, 1) and mult.tolist() == [100_000] and np.all(node == 0)
+    # Two far-apart groups of copies and a threshold: still compact, each group its own component.
+    Y = np.concatenate([X, np.ones((50_000, 3))])
+    H, node, mult = location_graph(Y, m=8, threshold=0.5)
+    assert H.nnz == 0 and mult.tolist() == [100_000, 50_000]
+
+
+def test_max_edges_limit_applies_to_radius_graphs_and_validates():
+    X = np.arange(200, dtype=float)[:, None]
+    assert proximity_graph(X, m=math.inf, max_edges=None).nnz == 200 * 199
+    with pytest.raises(InputError, match="max_edges=100"):
+        proximity_graph(X, m=math.inf, max_edges=100)
+    with pytest.raises(InputError, match="max_edges=100"):
+        proximity_graph(X, m=math.inf, threshold=50.0, max_edges=100)
+    assert proximity_graph(X, m=math.inf, threshold=1.0, max_edges=199).nnz == 2 * 199
+    for bad in (-1, 1.5, "x"):
+        with pytest.raises(ConfigError, match="max_edges"):
+            proximity_graph(X, max_edges=bad)
+
+
+@seed(8)
+@given(X=point_sets(), m=st.sampled_from([1, 2, 4, math.inf]), T=st.sampled_from([math.inf, 0.0, 1.0, 2.0]))
+def test_location_graph_stands_for_the_row_graph(X, m, T):
+    """The compact graph expands to exactly the definition's row graph."""
+    H, node, mult = location_graph(X, m=m, threshold=T)
+    A, _ = brute_spg(X, m, T)
+    assert np.array_equal(_brute_rows_from_locations(H, node, len(X)), A)
+    if len(mult):
+        assert np.all(H.data > 0)
+
+
+def test_auto_edge_limit_grows_with_the_rows(monkeypatch):
+    """``max_edges="auto"`` allows MAX_EDGES_PER_ROW per row above MAX_EDGES: big clouds pass, dense cliques don't."""
+    import mks.spatial.graph as graph
+
+    monkeypatch.setattr(graph, "MAX_EDGES", 10)
+    monkeypatch.setattr(graph, "MAX_EDGES_PER_ROW", 2)
+    line = np.arange(100, dtype=float)[:, None]
+    assert proximity_graph(line, m=1).nnz == 2 * 99  # 99 edges <= 2 per row
+    with pytest.raises(InputError, match="max_edges=40"):
+        proximity_graph(np.zeros((20, 2)), m=1)  # 190 edges among 20 copies > 40

@@ -28,6 +28,24 @@ def _readonly(arr: np.ndarray) -> np.ndarray:
     return view
 
 
+def _rgb_uint8(rgb, n: int) -> np.ndarray:
+    """Colours as (n, 3) uint8: integers as they are, floats in [0, 1] scaled by 255 and rounded."""
+    arr = np.asarray(rgb)
+    if arr.ndim == 3:
+        arr = arr.reshape(-1, arr.shape[2])
+    if arr.shape != (n, 3):
+        raise InputError(f"rgb must have shape ({n}, 3), got {np.asarray(rgb).shape}")
+    if arr.dtype.kind == "f":
+        if not np.isfinite(arr).all() or arr.min(initial=0.0) < 0 or arr.max(initial=0.0) > 1:
+            raise InputError("float rgb values must be finite and in [0, 1] (or pass uint8 0..255)")
+        return np.rint(arr * 255.0).astype(np.uint8)
+    if arr.dtype.kind in "iu":
+        if arr.size and (arr.min() < 0 or arr.max() > 255):
+            raise InputError("integer rgb values must be in 0..255")
+        return arr.astype(np.uint8, copy=False)
+    raise InputError(f"rgb must be numbers, got dtype {arr.dtype}")
+
+
 class Frame:
     """N rows of named per-point fields with a schema, an optional organized shape and a sensor pose.
 
@@ -267,7 +285,8 @@ class Frame:
         points : array_like, shape (N, 3) or (H, W, 3)
             Locations in metres. An (H, W, 3) array makes an organized frame.
         **kwargs
-            Other fields (as keyword ``fields=``) and any :class:`Frame` argument.
+            ``normals``, ``rgb`` and ``intensity`` as for :meth:`from_numpy`, other fields (as keyword
+            ``fields=``) and any :class:`Frame` argument. :meth:`from_numpy` is the documented constructor.
         """
         pts = np.asarray(points)
         if pts.ndim == 3 and pts.shape[2] == 3 and shape is None:
@@ -278,6 +297,11 @@ class Frame:
         if pts.dtype.kind != "f":
             pts = pts.astype(np.float64)
         extra = dict(kwargs.pop("fields", {}) or {})
+        if kwargs.get("rgb") is not None:
+            extra["rgb"] = _rgb_uint8(kwargs.pop("rgb"), pts.shape[0])
+        if kwargs.get("intensity") is not None:
+            extra["intensity"] = np.asarray(kwargs.pop("intensity"), dtype=np.float32).reshape(-1)
+        kwargs.pop("rgb", None), kwargs.pop("intensity", None)
         fields = {"x": pts[:, 0], "y": pts[:, 1], "z": pts[:, 2], **extra}
         if "normals" in kwargs:
             nrm = np.asarray(kwargs.pop("normals"), dtype=pts.dtype)
@@ -288,6 +312,117 @@ class Frame:
         if frame.schema["x"].np_dtype == pts.dtype:
             frame._xyz = _readonly(pts)
         return frame
+
+    @classmethod
+    def from_numpy(cls, xyz: np.ndarray, *, rgb: np.ndarray | None = None, normals: np.ndarray | None = None,
+                   intensity: np.ndarray | None = None, shape: tuple[int, int] | None = None, frame_id: str = "",
+                   stamp: float = 0.0, T_frame_sensor: np.ndarray | None = None, meta: Mapping | None = None,
+                   **fields) -> "Frame":
+        """A frame from numpy arrays: locations, the common per-point fields by keyword, any others by name.
+
+        Parameters
+        ----------
+        xyz : array_like, shape (N, 3) or (H, W, 3)
+            Locations in metres; an (H, W, 3) array makes an organized frame of that shape. Float arrays are
+            kept (float32 stays float32), others become float64.
+        rgb : array_like, shape (N, 3), optional
+            Colours: uint8 0..255, or floats in [0, 1] (as Open3D keeps them), stored as the uint8 field ``rgb``.
+        normals : array_like, shape (N, 3), optional
+            Unit normals, stored as ``normal_x normal_y normal_z``.
+        intensity : array_like, shape (N,), optional
+            Return strength, stored as the float32 field ``intensity``.
+        shape, frame_id, stamp, T_frame_sensor, meta
+            As for :class:`Frame`.
+        **fields : array_like, shape (N,) or (N, count)
+            Any other per-point fields by name, e.g. ``label=labels``.
+
+        Returns
+        -------
+        Frame
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from mks import Frame
+        >>> f = Frame.from_numpy(np.zeros((4, 3)), rgb=np.full((4, 3), 0.5), intensity=np.ones(4))
+        >>> f.names
+        ['x', 'y', 'z', 'rgb', 'intensity']
+        >>> f.to_numpy()["rgb"][0].tolist()
+        [128, 128, 128]
+        """
+        pts = np.asarray(xyz)
+        if pts.ndim == 3 and pts.shape[2] == 3:
+            shape = pts.shape[:2] if shape is None else shape
+            pts = pts.reshape(-1, 3)
+        if pts.ndim != 2 or pts.shape[1] != 3:
+            raise InputError(f"xyz must have shape (N, 3) or (H, W, 3), got {pts.shape}")
+        n = pts.shape[0]
+        extra: dict[str, np.ndarray] = {}
+        if rgb is not None:
+            extra["rgb"] = _rgb_uint8(rgb, n)
+        if normals is not None:
+            nrm = np.asarray(normals)
+            if nrm.ndim == 3:
+                nrm = nrm.reshape(-1, 3)
+            if nrm.shape != (n, 3):
+                raise InputError(f"normals must have shape ({n}, 3), got {nrm.shape}")
+            if nrm.dtype.kind != "f":
+                nrm = nrm.astype(np.float64)
+            extra.update(normal_x=nrm[:, 0], normal_y=nrm[:, 1], normal_z=nrm[:, 2])
+        if intensity is not None:
+            inten = np.asarray(intensity).reshape(-1)
+            if inten.shape != (n,):
+                raise InputError(f"intensity must have shape ({n},), got {np.asarray(intensity).shape}")
+            extra["intensity"] = inten.astype(np.float32, copy=False)
+        for name, values in fields.items():
+            arr = np.asarray(values)
+            if arr.ndim >= 2 and arr.shape[0] * arr.shape[1] == n and shape is not None and arr.shape[0] != n:
+                arr = arr.reshape(n, *arr.shape[2:])  # an (H, W[, count]) image of an organized frame
+            extra[name] = arr
+        return cls.from_xyz(pts, shape=shape, fields=extra, frame_id=frame_id, stamp=stamp,
+                            T_frame_sensor=T_frame_sensor, meta=meta)
+
+    def to_numpy(self) -> dict[str, np.ndarray]:
+        """The frame's fields as numpy arrays, keyed as :meth:`from_numpy` takes them.
+
+        Returns
+        -------
+        dict of str to ndarray
+            ``"xyz"`` (N, 3) when the frame has locations, ``"normals"`` (N, 3) when it has normals, and every
+            other field by its name (``"rgb"`` (N, 3) uint8, ``"intensity"`` (N,), ...). The arrays are
+            read-only. ``Frame.from_numpy(**frame.to_numpy(), shape=frame.shape)`` rebuilds the fields.
+        """
+        out: dict[str, np.ndarray] = {}
+        skip: set[str] = set()
+        if self.has_xyz:
+            out["xyz"] = self.xyz
+            skip.update(XYZ)
+        if self.has_normals:
+            out["normals"] = self.normals
+            skip.update(NORMALS)
+        for name, values in self._fields.items():
+            if name not in skip:
+                out[name] = values
+        return out
+
+    @classmethod
+    def from_open3d(cls, pcd, **kwargs) -> "Frame":
+        """A frame of an Open3D point cloud, legacy or tensor (needs ``mks[open3d]``).
+
+        See :func:`mks.interop.open3d.from_open3d`; ``kwargs`` are :class:`Frame` settings such as ``frame_id``.
+        """
+        from mks.interop.open3d import from_open3d
+
+        return from_open3d(pcd, **kwargs)
+
+    def to_open3d(self, *, tensor: bool = False):
+        """This frame as an Open3D point cloud: legacy (``tensor=False``) or tensor with every field.
+
+        See :func:`mks.interop.open3d.to_open3d`.
+        """
+        from mks.interop.open3d import to_open3d
+
+        return to_open3d(self, tensor=tensor)
 
     @classmethod
     def from_structured(cls, array: np.ndarray, **kwargs) -> "Frame":

@@ -112,3 +112,61 @@ class Stages:
     def close(self):
         if self._bar is not None:
             self._bar.close()
+
+
+class StageTimer:
+    """Times named stages of a pipeline, and advances a :class:`Stages` bar when one is given.
+
+    One recorder replaces a copied ``t = perf_counter() ... seconds[name] = ...`` block per stage::
+
+        timer = StageTimer(stages)
+        with timer.stage("acquire"):
+            ...
+        timer.seconds  # {"acquire": 1.23}
+
+    A stage entered again adds to its time.
+
+    Parameters
+    ----------
+    stages : Stages, optional
+        A progress bar advanced at each stage's end.
+    clock : callable
+        Seconds since an arbitrary origin (default :func:`time.perf_counter`).
+
+    Attributes
+    ----------
+    seconds : dict
+        Seconds per stage, in the order the stages first ran.
+    """
+
+    def __init__(self, stages: "Stages | None" = None, *, clock=None):
+        import time
+
+        self._stages = stages
+        self._clock = time.perf_counter if clock is None else clock
+        self.seconds: dict[str, float] = {}
+
+    def stage(self, name: str):
+        """A context manager timing the stage ``name`` (its time is recorded even when it raises)."""
+        timer = self
+
+        class _Stage:
+            def __enter__(self_inner):
+                self_inner._step = timer._stages.step(name) if timer._stages is not None else None
+                if self_inner._step is not None:
+                    self_inner._step.__enter__()
+                self_inner._t0 = timer._clock()
+                return self_inner
+
+            def __exit__(self_inner, *exc):
+                timer.seconds[name] = timer.seconds.get(name, 0.0) + (timer._clock() - self_inner._t0)
+                if self_inner._step is not None:
+                    self_inner._step.__exit__(*exc)
+                return False
+
+        return _Stage()
+
+    @property
+    def total(self) -> float:
+        """Sum of the stages' seconds."""
+        return float(sum(self.seconds.values()))

@@ -128,7 +128,9 @@ class FieldSchema:
             if dt.kind == "f" and arr.dtype.kind == "f" and np.any(np.isinf(cast) & np.isfinite(arr)):
                 raise SchemaError(f"{where}field {self.name!r}: values overflow {dt}")
             arr = cast
-        if arr.size and (math.isfinite(self.valid_min) or math.isfinite(self.valid_max)):
+        if arr.size and (math.isfinite(self.valid_min) or math.isfinite(self.valid_max)) and not (
+                dt.kind in "iu" and self.valid_min <= np.iinfo(dt).min and self.valid_max >= np.iinfo(dt).max):
+            # (an integer dtype whose every value is in range, e.g. uint8 in [0, 255], needs no check)
             arr = self._check_range(arr, on_range, where)
         return arr
 
@@ -152,7 +154,7 @@ class FieldSchema:
         raise SchemaError(
             f"{where}field {self.name!r}: {rows.size} value(s) outside the valid range [{lo:g}, {hi:g}] "
             f"{self.unit}".rstrip()
-            + f" (first at row {first}: {arr[first]!r}); pass on_range='clip' to clip them"
+            + f" (first at row {first}: {arr[first].tolist()}); pass on_range='clip' to clip them"
         )
 
 

@@ -94,10 +94,6 @@ def render_scene(points: np.ndarray, labels: np.ndarray, path: str | os.PathLike
         op = np.asarray(ov.points, dtype=np.float64)
         ax3.scatter(op[:, 0], op[:, 1], op[:, 2], c=ov.color, s=ov.size, label=ov.label, depthshade=False)
         ax2.scatter(op[:, 0], op[:, 1], c=ov.color, s=ov.size, label=ov.label)
-    for pos, text in annotations:
-        ax3.text(pos[0], pos[1], pos[2], text, fontsize=8, weight="bold")
-        ax2.annotate(text, (pos[0], pos[1]), fontsize=8, weight="bold", xytext=(4, 4),
-                     textcoords="offset points")
     if len(pts):
         lo, hi = (pts.min(axis=0), pts.max(axis=0)) if focus is None else (lo_f, hi_f)
         half = (hi - lo).max() / 2 + 1e-9
@@ -122,5 +118,58 @@ def render_scene(points: np.ndarray, labels: np.ndarray, path: str | os.PathLike
     if title:
         fig.suptitle(title)
     fig.tight_layout()
+    if annotations:
+        # Labels go last, once the views are fixed: they are placed in screen space so that none overlaps another.
+        from mpl_toolkits.mplot3d import proj3d
+
+        anchors = np.array([np.asarray(p, dtype=np.float64) for p, _ in annotations]).reshape(-1, 3)
+        texts = [t for _, t in annotations]
+        x2, y2, _ = proj3d.proj_transform(anchors[:, 0], anchors[:, 1], anchors[:, 2], ax3.get_proj())
+        place_labels(ax3, np.column_stack([x2, y2]), texts)
+        place_labels(ax2, anchors[:, :2], texts)
     fig.savefig(path, dpi=dpi)
     plt.close(fig)
+
+
+def place_labels(ax, anchors: np.ndarray, texts: list[str], *, fontsize: float = 8) -> list:
+    """Annotate ``anchors`` (data coordinates of ``ax``, shape (K, 2)) with ``texts`` so that no two labels overlap.
+
+    Each label is tried at growing distances in eight directions from its point, in screen space, and takes the
+    first place that overlaps no label placed before it; a thin leader line joins it to its point, and a light
+    box keeps it readable over the points drawn under it. Returns the annotation artists.
+    """
+    anchors = np.asarray(anchors, dtype=np.float64).reshape(-1, 2)
+    ax.apply_aspect()  # an equal-aspect view settles its limits only when drawn: settle them before measuring
+    px = ax.transData.transform(anchors)
+    scale = ax.figure.dpi / 72.0  # screen pixels per point while placing (saving at another dpi scales all alike)
+    placed: list[tuple[float, float, float, float]] = []
+    out = []
+    directions = [(1, 1), (-1, 1), (1, -1), (-1, -1), (0, 1.4), (0, -1.4), (1.4, 0), (-1.4, 0)]
+    for (ax_px, ay_px), (xd, yd), text in zip(px, anchors, texts):
+        w = (0.62 * fontsize * len(text) + 10) * scale  # text plus its box's padding and a margin
+        h = (1.5 * fontsize + 8) * scale
+        choice = None
+        for radius in (10, 20, 32, 46, 62, 80, 100):
+            for dx, dy in directions:
+                ox, oy = dx * radius * scale, dy * radius * scale
+                x0 = ax_px + ox - (w if dx < 0 else (w / 2 if dx == 0 else 0))
+                y0 = ay_px + oy - (h if dy < 0 else (h / 2 if dy == 0 else 0))
+                m = 3 * scale  # the label's box padding reaches beyond the text on every side
+                box = (x0 - m, y0 - m, x0 + w + m, y0 + h + m)
+                if not any(box[0] < b[2] and b[0] < box[2] and box[1] < b[3] and b[1] < box[3] for b in placed):
+                    choice = (ox / scale, oy / scale, box, dx, dy)
+                    break
+            if choice is not None:
+                break
+        if choice is None:  # crowded beyond all candidates: stack it above the highest label
+            top = max(b[3] for b in placed)
+            choice = (0.0, (top - ay_px) / scale + 4, (ax_px - w / 2, top + 4, ax_px + w / 2, top + 4 + h), 0, 1)
+        ox, oy, box, dx, dy = choice
+        placed.append(box)
+        out.append(ax.annotate(
+            text, (xd, yd), xytext=(ox, oy), textcoords="offset points", fontsize=fontsize, weight="bold",
+            ha="right" if dx < 0 else ("center" if dx == 0 else "left"),
+            va="top" if dy < 0 else ("center" if dy == 0 else "bottom"), zorder=20,
+            bbox={"boxstyle": "round,pad=0.2", "fc": "white", "ec": "0.6", "alpha": 0.85, "lw": 0.5},
+            arrowprops={"arrowstyle": "-", "color": "0.3", "lw": 0.6, "shrinkA": 0, "shrinkB": 2}))
+    return out

@@ -1,33 +1,15 @@
 """Helpers shared by the command modules: output paths, JSON printing, key=value options."""
 from __future__ import annotations
 
+import contextlib
 import json
-import math
 import os
 import sys
-from pathlib import Path
 
-import numpy as np
-
-from mks.errors import ConfigError
-from mks.io._common import check_output_path  # noqa: F401  (re-exported: one rule for every writer)
-
-
-def to_jsonable(obj):
-    """Convert numpy values and non-finite floats for JSON output (NaN and inf become null)."""
-    if isinstance(obj, dict):
-        return {str(k): to_jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [to_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return to_jsonable(obj.tolist())
-    if isinstance(obj, np.generic):
-        return to_jsonable(obj.item())
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, Path):
-        return str(obj)
-    return obj
+from mks.errors import ConfigError, FormatError, InputError, MksError, SchemaError
+from mks.io.jsonable import to_jsonable  # noqa: F401  (re-exported for the commands)
+from mks.io.atomic import atomic_writer, check_output_path, check_output_paths, write_text  # noqa: F401
+# (re-exported: one rule, and one atomic writer, for every output of every command)
 
 
 def print_json(obj, stream=None) -> None:
@@ -36,14 +18,35 @@ def print_json(obj, stream=None) -> None:
 
 
 def write_json(obj, path: str | os.PathLike, *, force: bool = True) -> None:
-    """Write JSON to a path, or print it when the path is ``-``."""
+    """Write JSON to a path atomically (see :func:`mks.io.atomic.atomic_writer`), or print it for ``-``."""
     if str(path) == "-":
         print_json(obj)
         return
-    out = check_output_path(path, force=force)
-    with open(out, "w") as fh:
-        json.dump(to_jsonable(obj), fh, indent=2)
-        fh.write("\n")
+    text = json.dumps(to_jsonable(obj), indent=2) + "\n"
+    write_text(path, text, force=force)
+
+
+def add_allow_path(parser) -> None:
+    """The ``--allow-path DIR`` option of commands that read specs or scenes (see :mod:`mks.paths`)."""
+    parser.add_argument("--allow-path", action="append", default=[], metavar="DIR", dest="allow_path",
+                        help="also let the spec or scene name files under DIR (repeatable; by default only files "
+                             "under its own folder)")
+
+
+@contextlib.contextmanager
+def about_file(path, role: str):
+    """Make every :class:`~mks.errors.MksError` raised inside name ``path`` (as ``role PATH: ...``) unless its
+    message already does, so that a command reading several files says which one is at fault."""
+    try:
+        yield
+    except MksError as exc:
+        msg = str(exc)
+        if str(path) in msg:
+            raise
+        if isinstance(exc, FormatError):
+            raise FormatError(path, f"{role}: {msg}") from None
+        cls = type(exc) if type(exc) in (InputError, ConfigError, SchemaError) else InputError
+        raise cls(f"{role} {path}: {msg}") from None
 
 
 def parse_key_values(text: str, option: str) -> dict[str, float]:

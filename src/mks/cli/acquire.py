@@ -18,6 +18,9 @@ def register(sub) -> None:
     p.add_argument("--disable", action="append", default=[], metavar="SENSOR",
                    help="mark a sensor non-operational first (repeatable)")
     p.add_argument("--force", action="store_true", help="overwrite an existing output file")
+    from mks.cli._common import add_allow_path
+
+    add_allow_path(p)
     p.set_defaults(func=run)
 
 
@@ -28,13 +31,14 @@ def run(args) -> int | None:
     from mks.cli.sensors import load_kernel
 
     out = check_output_path(args.out, force=args.force)
-    kernel = load_kernel(args)
-    for name in args.disable:
-        kernel.sensor(name)
-        kernel.set_operational(name, False, reason="--disable")
-    frame = kernel.acquire(args.sensor, stamp=args.time)
+    with load_kernel(args) as kernel:  # closing releases the drivers (files, bags, sessions)
+        for name in args.disable:
+            kernel.sensor(name)
+            kernel.set_operational(name, False, reason="--disable")
+        frame = kernel.acquire(args.sensor, stamp=args.time)
+        events = list(kernel.events)
     mks.io.write(frame, out, force=args.force)
-    for e in kernel.events:
+    for e in events:
         print(f"mks: {e}", file=sys.stderr)
     print(f"{args.sensor}: {frame.n} rows, fields {frame.names}, frame {frame.frame_id!r} -> {out}")
     return None

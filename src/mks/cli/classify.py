@@ -23,24 +23,22 @@ def register(subparsers) -> None:
     sub = parser.add_subparsers(dest="classify_command", metavar="ACTION")
     parser.set_defaults(func=lambda args: (parser.print_help(), 2)[1])
 
-    from mks.models.classifier import ShapeClassifier
-
-    defaults = ShapeClassifier()
+    # The model's defaults are read only when this command's help is shown: importing scikit-learn to build
+    # the parser would slow every other command down.
     tr = sub.add_parser("train", help="train a classifier on labelled segments and save it",
+                        formatter_class=_ModelDefaultsHelp,
                         description="Train a shape classifier on labelled segments and write it as a skops file. "
                                     "Defaults are the best configuration measured (docs/classification.md).")
     tr.add_argument("data", nargs="+", metavar="DATA", help=DATA_HELP)
     tr.add_argument("--out", required=True, metavar="MODEL", help="model file to write (.skops)")
-    tr.add_argument("--descriptor", default=defaults.descriptor,
-                    help=f"csh, ppf, esf, or names joined by '+' (default {defaults.descriptor})")
-    tr.add_argument("--kernel", choices=("linear", "rbf"), default=defaults.kernel,
-                    help=f"SVM kernel (default {defaults.kernel})")
-    tr.add_argument("-C", "--C", dest="C", type=float, default=defaults.C,
-                    help=f"SVM penalty (default {defaults.C:g})")
-    tr.add_argument("--gamma", default=str(defaults.gamma),
-                    help="RBF width: a number, 'scale' or 'auto' (default %(default)s)")
+    tr.add_argument("--descriptor", help="csh, ppf, esf, or names joined by '+'")
+    tr.add_argument("--kernel", choices=("linear", "rbf"), help="SVM kernel")
+    tr.add_argument("-C", "--C", dest="C", type=float, help="SVM penalty")
+    tr.add_argument("--gamma", help="RBF width: a number, 'scale' or 'auto'")
     tr.add_argument("--param", action="append", default=[], metavar="KEY=VALUE[,KEY=VALUE...]",
                     help="descriptor setting, e.g. n_angle_bins=8 or distance=absolute (repeatable)")
+    tr.add_argument("--views", type=int, default=8, metavar="N",
+                    help="a class given by one cloud is trained on N partial views sampled from it (default 8)")
     tr.add_argument("--cv", type=int, default=0, metavar="K",
                     help="also report K-fold cross-validated accuracy, folds grouped by scene")
     tr.add_argument("--json", action="store_true", help="print a JSON summary")
@@ -69,6 +67,27 @@ def register(subparsers) -> None:
     ev.set_defaults(func=run_eval)
 
 
+_MODEL_DEFAULTS = ("descriptor", "kernel", "C", "gamma")
+
+
+def _model_defaults() -> dict:
+    from mks.models.classifier import ShapeClassifier
+
+    model = ShapeClassifier()
+    return {name: getattr(model, name) for name in _MODEL_DEFAULTS}
+
+
+class _ModelDefaultsHelp(argparse.HelpFormatter):
+    """Help that names the classifier's defaults, looked up only when the help is printed."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if action.dest in _MODEL_DEFAULTS:
+            value = _model_defaults()[action.dest]
+            text += f" (default {value:g})" if isinstance(value, float) else f" (default {value})"
+        return text
+
+
 # ------------------------------------------------------------------------------------------------ data
 def load_data_items(items: list[str]):
     """Labelled segments from DATA items (segments npz files or LABEL=FILE)."""
@@ -93,6 +112,53 @@ def load_data_items(items: list[str]):
     return join_segments(sets)
 
 
+def partial_views(points: np.ndarray, n: int, *, seed: int = 0, keep: float = 0.6) -> list[np.ndarray]:
+    """``n`` partial views of one cloud: for each of ``n`` seeded directions, the ``keep`` fraction of its points
+    lying farthest along it (the side a sensor there would face), as a real view of a single object shows it."""
+    pts = np.asarray(points, dtype=np.float64)
+    pts = pts[np.isfinite(pts).all(axis=1)]
+    rng = np.random.default_rng(seed)
+    dirs = rng.normal(size=(n, 3))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    centred = pts - pts.mean(axis=0)
+    views = []
+    for d in dirs:
+        depth = centred @ d
+        views.append(pts[depth >= np.quantile(depth, 1.0 - keep)])
+    return views
+
+
+def with_partial_views(data, n: int):
+    """The training data with every class of a single cloud replaced by ``n`` partial views of it (said on
+    stderr); a class needs at least 2 segments, for the probability calibration."""
+    import sys
+
+    from mks.models.shape_data import LabelledSegments
+
+    classes, counts = np.unique(data.labels, return_counts=True)
+    single = [str(c) for c, k in zip(classes, counts) if k == 1]
+    if not single:
+        return data
+    if n < 2:
+        raise ConfigError(f"class {single[0]!r} has one training cloud: give at least 2 segments per class, or "
+                          "--views N (N >= 2) to train on partial views sampled from the cloud")
+    clouds, labels, groups = [], [], []
+    for cloud, label, group in zip(data.clouds, data.labels, data.groups):
+        if str(label) in single:
+            pts = cloud.xyz if hasattr(cloud, "xyz") else np.asarray(cloud)
+            views = partial_views(pts, n, seed=len(clouds))
+            clouds += views
+            labels += [label] * len(views)
+            groups += [f"{group}:view{k}" for k in range(len(views))]
+        else:
+            clouds.append(cloud)
+            labels.append(label)
+            groups.append(group)
+    print(f"mks: class(es) {', '.join(single)} given by one cloud each: training on {n} partial views sampled "
+          "from each (--views N to change)", file=sys.stderr)
+    return LabelledSegments(clouds, np.asarray(labels), np.asarray(groups))
+
+
 def _model_args(args) -> dict:
     from mks.models.descriptors import parse_params
 
@@ -103,14 +169,17 @@ def _model_args(args) -> dict:
             if not sep or not key.strip():
                 raise ConfigError(f"--param: expected KEY=VALUE, got {part!r}")
             items[key.strip()] = value
-    gamma: str | float = args.gamma
-    if gamma not in ("scale", "auto"):
+    defaults = _model_defaults()
+    settings = {name: defaults[name] if getattr(args, name) is None else getattr(args, name)
+                for name in _MODEL_DEFAULTS}
+    gamma: str | float = settings["gamma"]
+    if isinstance(gamma, str) and gamma not in ("scale", "auto"):
         try:
             gamma = float(gamma)
         except ValueError:
             raise ConfigError(f"--gamma: expected a number, 'scale' or 'auto', got {args.gamma!r}") from None
-    params = parse_params(args.descriptor, items) if items else None
-    return {"descriptor": args.descriptor, "kernel": args.kernel, "C": args.C, "gamma": gamma,
+    params = parse_params(settings["descriptor"], items) if items else None
+    return {"descriptor": settings["descriptor"], "kernel": settings["kernel"], "C": settings["C"], "gamma": gamma,
             "descriptor_params": params}
 
 
@@ -120,9 +189,11 @@ def run_train(args) -> int:
 
     from mks.models.classifier import ShapeClassifier, save_model
 
-    out = check_output_path(args.out, force=args.force)
+    from mks.cli._models import model_output
+
+    out = model_output(args.out, "classifier", force=args.force)
     model = ShapeClassifier(**_model_args(args))
-    data = load_data_items(args.data)
+    data = with_partial_views(load_data_items(args.data), args.views)
     classes, counts = np.unique(data.labels, return_counts=True)
     F = model.transform(data.clouds)  # computed once, for the folds and the final fit
     model.fit_from_descriptors(F, data.labels)

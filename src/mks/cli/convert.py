@@ -1,27 +1,30 @@
-"""``mks convert IN OUT``: convert a point cloud or feature table between PCD, PLY, NPZ and CSV/TSV."""
+"""``mks convert IN OUT``: convert a point cloud or feature table between PCD, PLY, NPZ, CSV/TSV, LAS/LAZ and XYZ/PTS
+(and from E57). Several inputs: ``mks convert A B ... --out-dir DIR --to .ply``."""
 from __future__ import annotations
 
 import argparse
 import warnings
 
+from mks.cli._batch import add_io_arguments, run_batch
+
 
 def register(sub) -> None:
     p = sub.add_parser(
-        "convert", help="convert between PCD, PLY, NPZ and CSV/TSV",
-        description="Read IN and write OUT, choosing both formats by extension (.pcd, .ply, .npz, .csv, .tsv). "
+        "convert", help="convert between PCD, PLY, NPZ, CSV/TSV, LAS/LAZ, XYZ/PTS (and from E57)",
+        description="Read IN and write OUT, choosing both formats by extension (.pcd, .ply, .npz, .csv, .tsv, "
+                    ".las, .laz, .xyz, .pts; .e57 is read only). "
                     "Every point is kept, NaN points included, in the same order, and an organized cloud stays "
                     "organized. The conversion is lossless where both formats can hold the data (float32 values "
                     "round-trip bit-exactly); what OUT's format cannot hold (faces in PCD or CSV, don't-care "
                     "marks or row names in PCD or PLY) and what IN held that a frame cannot (such as a PLY "
                     "range grid) is named in a warning. OUT is never overwritten without --force.",
         formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("input", metavar="IN", help="input file")
-    p.add_argument("output", metavar="OUT", help="output file; its folder must exist")
+    add_io_arguments(p, to_option=True)
     p.add_argument("--encoding", metavar="ENC",
                    help="PCD: binary_compressed (default), binary or ascii; PLY: binary (default, little-endian), "
                         "ascii or binary_big_endian; NPZ: compressed (default) or uncompressed; CSV/TSV: ascii")
     p.add_argument("--force", action="store_true", help="overwrite OUT if it exists")
-    p.set_defaults(func=run)
+    p.set_defaults(func=lambda args: run_batch(args, run))
 
 
 def run(args) -> int | None:

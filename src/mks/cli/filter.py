@@ -3,7 +3,8 @@ from __future__ import annotations
 
 import argparse
 
-from mks.cli._common import check_output_path, parse_floats, parse_key_values, write_json
+from mks.cli._batch import add_io_arguments, run_batch
+from mks.cli._common import atomic_writer, check_output_paths, parse_floats, parse_key_values, write_json
 from mks.errors import ConfigError
 
 EPILOG = """\
@@ -18,8 +19,8 @@ Filters run in this fixed order, each on the output of the previous one:
 Examples:
   mks filter scene.pcd down.pcd --voxel 0.01
   mks filter scene.pcd clean.pcd --pass z:0.3,1.5 --outliers statistical:k=30,std=1.5
-  mks filter scene.pcd roi.ply --crop=-0.5,-0.5,0,0.5,0.5,1.2 --index roi_rows.txt
-(write --crop=... with '=' when the first number is negative, so it is not read as an option)
+  mks filter scene.pcd roi.ply --crop -0.5,-0.5,0,0.5,0.5,1.2 --index roi_rows.txt
+  mks filter *.pcd --out-dir down/ --voxel 0.01
 """
 
 _OUTLIER_KEYS = {"statistical": {"k", "std"}, "radius": {"r", "min"}}
@@ -31,8 +32,7 @@ def register(sub) -> None:
         description="Read a point cloud, apply the given filters and write the points that remain (an "
                     "unorganized cloud, unless --keep-organized). See docs/geometry.md.",
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("input", metavar="IN", help="input cloud (.pcd, .ply, .npz, .csv, .tsv)")
-    p.add_argument("output", metavar="OUT", help="output cloud; format by extension")
+    add_io_arguments(p)
     p.add_argument("--pass", dest="passes", action="append", default=[], metavar="FIELD:MIN,MAX",
                    help="keep rows with MIN <= FIELD <= MAX (repeatable)")
     p.add_argument("--crop", metavar="XMIN,YMIN,ZMIN,XMAX,YMAX,ZMAX", help="keep points inside this box (m)")
@@ -49,7 +49,7 @@ def register(sub) -> None:
     p.add_argument("--json", metavar="FILE", help="write a JSON summary of each stage ('-' prints it)")
     p.add_argument("--encoding", help="output encoding (e.g. ascii, binary, binary_compressed for PCD)")
     p.add_argument("--force", action="store_true", help="overwrite existing output files")
-    p.set_defaults(func=run)
+    p.set_defaults(func=lambda args: run_batch(args, run, single_file_options=("index", "json")))
 
 
 def _parse_pass(text: str):
@@ -92,8 +92,10 @@ def run(args) -> int | None:
     passes = [_parse_pass(t) for t in args.passes]
     crop = None if args.crop is None else parse_floats(args.crop, "--crop", 6)
     outliers = None if args.outliers is None else _parse_outliers(args.outliers)
-    out = check_output_path(args.output, force=args.force)
-    index_out = None if args.index is None else check_output_path(args.index, force=args.force)
+    # Every output is checked before anything is written (a bad --json must not leave OUTPUT behind).
+    json_out = None if args.json in (None, "-") else args.json
+    out, *rest = check_output_paths(args.output, args.index, json_out, force=args.force)
+    index_out = None if args.index is None else rest[0]
 
     frame = mks.io.read(args.input)
     n_in = frame.n
@@ -131,8 +133,11 @@ def run(args) -> int | None:
                        meta=result.meta)
     mks.io.write(result, out, encoding=args.encoding, force=args.force)
     if index_out is not None:
-        np.savetxt(index_out, index, fmt="%d")
+        with atomic_writer(index_out, force=args.force) as fh:
+            np.savetxt(fh, index, fmt="%d")
     if args.json is not None:
         write_json({"input": args.input, "output": str(out), "input_points": n_in, "output_points": result.n,
                     "stages": stages}, args.json, force=True if args.json == "-" else args.force)
+    if args.json != "-":
+        print(f"{out}: {result.n} of {n_in} points kept ({', '.join(s['stage'] for s in stages[1:])})")
     return None

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import argparse
 
+from mks.cli._batch import add_io_arguments, run_batch
+
 EPILOG = """\
 The output has every input point, in input order, with an added uint8 field 'ground' (1 = ground).
 Coordinates are shifted by their mean in float64 first, so UTM coordinates stored as float32 are fine.
@@ -24,8 +26,7 @@ def register(sub) -> None:
                     "filter (progressive opening with a slope-adaptive threshold), and write it with an added "
                     "uint8 field 'ground'. See docs/segmentation.md.",
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("input", metavar="IN", help="input cloud (.pcd, .ply, .npz, .csv, .tsv)")
-    p.add_argument("output", metavar="OUT", help="output cloud; format by extension")
+    add_io_arguments(p)
     p.add_argument("--cell", type=float, metavar="M", help="grid cell, metres (default 1.0)")
     p.add_argument("--slope", type=float, metavar="S", help="largest terrain slope, rise over run (default 0.15)")
     p.add_argument("--window", type=float, metavar="M", help="largest opening radius, metres (default 18)")
@@ -37,7 +38,7 @@ def register(sub) -> None:
     p.add_argument("--json", metavar="FILE", help="write the summary as JSON to FILE ('-' prints it)")
     p.add_argument("--encoding", help="output encoding (e.g. ascii, binary, binary_compressed for PCD)")
     p.add_argument("--force", action="store_true", help="overwrite existing output files")
-    p.set_defaults(func=run)
+    p.set_defaults(func=lambda args: run_batch(args, run, single_file_options=("json",)))
 
 
 def run(args) -> int | None:

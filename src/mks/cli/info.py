@@ -9,13 +9,14 @@ from mks.cli._common import print_json
 def register(sub) -> None:
     p = sub.add_parser(
         "info", help="describe point-cloud and feature-table files",
-        description="Read each FILE (.pcd, .ply, .npz, .csv, .tsv) and show its format, encoding, number of "
+        description="Read each FILE (.pcd, .ply, .npz, .csv, .tsv, .las, .laz, .xyz, .pts, .e57) and show its format, encoding, number of "
                     "points, number of finite points (NaN or inf coordinates are no return), organized shape, "
                     "fields (dtype, count, unit) and the bounding box of the finite points. With --json, print "
                     "one object per file (a list for several files) with at least the keys points, finite, "
                     "organized ([height, width] or null), fields and encoding.",
         formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("files", nargs="+", metavar="FILE", help="files to describe")
+    p.add_argument("files", nargs="*", metavar="FILE", help="files to describe")
+    p.add_argument("--input-dir", metavar="DIR", help="also describe every point-cloud file in DIR")
     p.add_argument("--json", action="store_true", help="print JSON instead of text")
     p.set_defaults(func=run)
 
@@ -77,15 +78,32 @@ def _text(d: dict) -> str:
 
 
 def run(args) -> int | None:
+    import sys
+
     import mks.io
+    from mks.cli._batch import input_files
+    from mks.errors import MksError
     from mks.progress import progress
 
-    results = []
-    for path in progress(args.files, desc="info", total=len(args.files)):
-        results.append(describe(mks.io.read(path), path))
-    if args.json:
-        print_json(results[0] if len(results) == 1 else results)
-    else:
-        print("\n".join(_text(d) for d in results))
-    return None
+    files = list(args.files) + ([str(p) for p in input_files(args.input_dir)] if args.input_dir else [])
+    if not files:
+        from mks.errors import ConfigError
 
+        raise ConfigError("give FILE... or --input-dir DIR")
+    results, failed = [], 0
+    for path in progress(files, desc="info", total=len(files)):
+        # Each good file is reported even when another one fails; the status says whether all were read.
+        try:
+            d = describe(mks.io.read(path), path)
+        except (MksError, OSError) as exc:
+            from mks.cli import _describe
+
+            failed += 1
+            print(f"mks: error: {_describe(exc)}", file=sys.stderr, flush=True)
+            continue
+        results.append(d)
+        if not args.json:
+            print(_text(d), flush=True)
+    if args.json and results:
+        print_json(results[0] if len(files) == 1 else results)
+    return 2 if failed else None

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 
+from mks.cli._batch import add_io_arguments, run_batch
 from mks.cli._common import check_output_path, parse_floats, print_json
 from mks.errors import InputError
 
@@ -16,8 +17,7 @@ def register(sub) -> None:
                     "--radius; organized clouds without --k or --radius use image windows (integral images) "
                     "that grow with depth and stop at depth discontinuities. See docs/geometry.md.",
         formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("input", metavar="IN", help="input cloud (.pcd, .ply, .npz, .csv, .tsv)")
-    p.add_argument("output", metavar="OUT", help="output cloud; format by extension")
+    add_io_arguments(p)
     hood = p.add_mutually_exclusive_group()
     hood.add_argument("--k", type=int, metavar="K", help="k nearest neighbours (unorganized default 16)")
     hood.add_argument("--radius", type=float, metavar="R", help="neighbourhood radius in metres")
@@ -32,7 +32,7 @@ def register(sub) -> None:
     p.add_argument("--encoding", help="output encoding (e.g. ascii, binary, binary_compressed for PCD)")
     p.add_argument("--json", action="store_true", help="print a JSON summary")
     p.add_argument("--force", action="store_true", help="overwrite OUT if it exists")
-    p.set_defaults(func=run)
+    p.set_defaults(func=lambda args: run_batch(args, run))
 
 
 def run(args) -> int | None:
@@ -64,4 +64,7 @@ def run(args) -> int | None:
         summary["flat"] = int(result["flat"].sum())
     if args.json:
         print_json(summary)
+    else:
+        extra = f", {summary['flat']} flat" if "flat" in summary else ""
+        print(f"{out}: {frame.n} points, {summary['with_normal']} with a normal ({summary['method']}){extra}")
     return None

@@ -18,19 +18,46 @@ def register(sub) -> None:
                    help="mark a sensor non-operational before the run (repeatable)")
     p.add_argument("--iterations", type=int, metavar="N", help="override the number of passes")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.add_argument("--record", metavar="OUT.mcap",
+                   help="also write clouds, detections and TF as a ROS 2 mcap bag (see docs/ros.md)")
+    p.add_argument("--rrd", metavar="OUT.rrd", help="also write every stage (each sensor's frame, each pass, the "
+                                                   "matches) as a rerun recording")
+    p.add_argument("--force", action="store_true", help="overwrite the --record and --rrd outputs")
+    from mks.cli._common import add_allow_path
+
+    add_allow_path(p)
     p.set_defaults(func=run)
 
 
 def run(args) -> int | None:
     from mks.cli.sensors import load_kernel
 
-    kernel = load_kernel(args)
+    if args.rrd:
+        from mks.io import check_output_path
+
+        check_output_path(args.rrd, force=args.force)  # fail before the run, not after
+
+    with load_kernel(args) as kernel:  # closing releases the drivers (files, bags, sessions)
+        return _run(args, kernel)
+
+
+def _run(args, kernel) -> int | None:
     for name in args.disable:
         kernel.sensor(name)
         kernel.set_operational(name, False, reason="--disable")
     first = len(kernel.events)
     disabled = kernel.events[:first]
+    from mks.cli.bag import bag_sensors, record_single, run_frames
+
+    if bag_sensors(kernel):  # a recording: the task on every message, one report per frame
+        return run_frames(kernel, args, disabled)
     result = kernel.run_task(args.task, iterations=args.iterations)
+    if args.record:
+        record_single(kernel, result, args)
+    if args.rrd:
+        from mks.cli._rrd import record_run_rrd
+
+        record_run_rrd(args.rrd, kernel, result, force=args.force)
     task = kernel.tasks[result.task]
     out = result.to_dict(action=task.action)
     out["events"] = [e.to_dict() for e in disabled] + out["events"]

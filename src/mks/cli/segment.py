@@ -4,10 +4,12 @@ from __future__ import annotations
 import argparse
 import math
 
-from mks.cli._common import check_output_path, print_json, write_json
+from mks.cli._batch import add_io_arguments, run_batch
+from mks.cli._help import settings_formatter
+from mks.cli._common import check_output_paths, print_json, write_json
 from mks.errors import ConfigError, InputError
 
-METHODS = ("tabletop", "planes", "euclidean", "organized")
+METHODS = ("tabletop", "planes", "euclidean", "organized", "horizontal")
 COMPARATORS = ("euclidean", "plane", "rgb", "label", "edge")
 
 EPILOG = """\
@@ -17,6 +19,8 @@ Methods:
   planes     every plane with >= --min-inliers points (organized: region growing; unorganized: RANSAC)
   euclidean  Euclidean clusters through a k-d tree (--dbscan N for DBSCAN semantics)
   organized  connected components of an organized cloud under --comparator (repeatable, combined with AND)
+  horizontal near-horizontal surfaces (normal within --max-tilt of +z): height, normal, area, extent of each,
+             and the stairway among them (tread heights, rise, depth) in the JSON's "stairs"
 
 The output has every input point, in input order, with an added int32 field 'segment' (-1 = unassigned or
 invalid). The summary lists each segment: id, kind (plane or cluster), size, plane coefficients a,b,c,d or
@@ -27,6 +31,7 @@ Examples:
   mks segment scene.pcd planes.pcd --method planes --min-inliers 5000 --json planes.json
   mks segment cloud.ply clusters.ply --method euclidean --tolerance 0.02 --min-size 100
   mks segment scene.pcd cc.pcd --method organized --comparator euclidean --comparator rgb
+  mks segment rubble.pcd treads.pcd --method horizontal --json treads.json
 """
 
 
@@ -35,41 +40,67 @@ def register(sub) -> None:
         "segment", help="segment a point cloud into planes and clusters",
         description="Read a point cloud and write it with an added int32 field 'segment'. See "
                     "docs/segmentation.md.",
-        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("input", metavar="IN", help="input cloud (.pcd, .ply, .npz, .csv, .tsv)")
-    p.add_argument("output", metavar="OUT", help="output cloud; format by extension")
+        epilog=EPILOG, formatter_class=_Help)
+    add_io_arguments(p)
     p.add_argument("--method", choices=METHODS, default="tabletop", help="segmentation method (default tabletop)")
     g = p.add_argument_group("planes (planes, tabletop)")
-    g.add_argument("--min-inliers", type=int, metavar="N", help="smallest plane in points (default 1000)")
+    g.add_argument("--min-inliers", type=int, metavar="N", help="smallest plane in points (default <<min_inliers>>)")
     g.add_argument("--angle", type=float, metavar="DEG",
-                   help="largest normal angle between neighbours of a plane, degrees (default 3)")
+                   help="largest normal angle between neighbours of a plane, degrees (default <<angle>>)")
     g.add_argument("--distance", type=float, metavar="M",
-                   help="plane distance threshold at 1 m range (organized, default 0.02) or RANSAC inlier "
-                        "distance (unorganized, default 0.01), metres")
+                   help="plane distance threshold at 1 m range (organized, default <<distance>>) or RANSAC "
+                        "inlier distance (unorganized, default <<ransac_threshold>>), metres")
     g = p.add_argument_group("tabletop")
     g.add_argument("--support-fraction", type=float, metavar="F",
-                   help="a support plane holds at least this fraction of the valid points (default 0.1)")
+                   help="a support plane holds at least this fraction of the valid points (default "
+                        "<<support_fraction>>)")
     g.add_argument("--min-height", type=float, metavar="M", help="lowest object point above a support plane "
-                   "(default 0.01)")
-    g.add_argument("--max-height", type=float, metavar="M", help="highest object point (default 1.0)")
+                   "(default <<min_height>>)")
+    g.add_argument("--max-height", type=float, metavar="M", help="highest object point (default <<max_height>>)")
     g = p.add_argument_group("clusters (tabletop, euclidean, organized)")
     g.add_argument("--tolerance", type=float, metavar="M",
                    help="largest gap inside a cluster, metres (tabletop/organized: at 1 m range, scaled by the "
-                        "range; defaults 0.01 and euclidean 0.02)")
-    g.add_argument("--min-size", type=int, metavar="N", help="smallest cluster (default 300 tabletop, 1 else)")
+                        "range; defaults <<cluster_tolerance>> and euclidean <<tolerance>>)")
+    g.add_argument("--min-size", type=int, metavar="N", help="smallest cluster (default <<min_cluster_size>> tabletop, "
+                   "<<min_size>> else)")
     g.add_argument("--max-size", type=int, metavar="N", help="largest cluster (default unlimited)")
     g.add_argument("--dbscan", type=int, metavar="MIN_SAMPLES",
                    help="euclidean: DBSCAN with this many points within --tolerance for a core point")
+    g = p.add_argument_group("horizontal (also --distance: layer height tolerance, default 0.02; --tolerance: "
+                             "gap inside a surface, default 0.05; --min-size: smallest surface, default 200)")
+    g.add_argument("--max-tilt", type=float, metavar="DEG",
+                   help="largest angle between a surface normal and +z, degrees (default 10)")
     g = p.add_argument_group("organized")
     g.add_argument("--comparator", action="append", choices=COMPARATORS, metavar="NAME",
                    help=f"one of {', '.join(COMPARATORS)} (repeatable; default euclidean)")
-    g.add_argument("--color", type=float, metavar="D", help="rgb: largest colour distance (0..255, default 20)")
+    g.add_argument("--color", type=float, metavar="D", help="rgb: largest colour distance (0..255, default "
+                   "<<color_threshold>>)")
     g.add_argument("--label-field", default="label", metavar="FIELD", help="label: the field (default label)")
     p.add_argument("--json", metavar="FILE", help="write the summary as JSON to FILE ('-' prints it) instead of "
                                                  "printing it")
     p.add_argument("--encoding", help="output encoding (e.g. ascii, binary, binary_compressed for PCD)")
     p.add_argument("--force", action="store_true", help="overwrite existing output files")
-    p.set_defaults(func=run)
+    p.set_defaults(func=lambda args: run_batch(args, run, single_file_options=("json",)))
+
+
+def _defaults() -> dict:
+    """The defaults the help names, read from the settings classes when --help is shown."""
+    import numpy as np
+
+    from mks.cli._help import settings_defaults
+    from mks.geometry.clustering import EuclideanClustering
+    from mks.geometry.organized import RGBComparator
+    from mks.geometry.planes import PlaneSettings
+    from mks.geometry.tabletop import TabletopSettings
+
+    planes = PlaneSettings()
+    out = settings_defaults(planes, TabletopSettings(), RGBComparator(), EuclideanClustering())
+    out.update(angle=round(float(np.rad2deg(planes.angular_threshold)), 6), distance=planes.distance_threshold)
+    return out
+
+
+class _Help(argparse.RawDescriptionHelpFormatter, settings_formatter(_defaults)):
+    """Keeps the epilog's layout and fills in the settings classes' defaults."""
 
 
 def _check(name: str, value, *, positive: bool = True):
@@ -112,7 +143,11 @@ def _segmentation(frame, args):
         raise ConfigError("--comparator and --color apply only to --method organized")
     if args.method != "euclidean" and args.dbscan is not None:
         raise ConfigError("--dbscan applies only to --method euclidean")
+    if args.method != "horizontal" and args.max_tilt is not None:
+        raise ConfigError("--max-tilt applies only to --method horizontal")
     pts = np.asarray(frame.xyz, dtype=np.float64)
+    if args.method == "horizontal":
+        return _horizontal(frame, args)
     if args.method == "tabletop":
         from mks.geometry.tabletop import TabletopSettings, segment_tabletop
 
@@ -135,14 +170,28 @@ def _segmentation(frame, args):
         finite = frame.finite_mask()
         if not finite.any():
             raise InputError(f"euclidean clustering: all {frame.n} points of the cloud are NaN")
-        clus = EuclideanClustering(tolerance=0.02 if args.tolerance is None else args.tolerance,
-                                   min_size=args.min_size or 1, max_size=args.max_size,
-                                   dbscan=args.dbscan is not None, min_samples=args.dbscan or 5)
+        given = {"tolerance": args.tolerance, "min_size": args.min_size, "max_size": args.max_size,
+                 "min_samples": args.dbscan}  # unset options keep the defaults of EuclideanClustering
+        clus = EuclideanClustering(dbscan=args.dbscan is not None,
+                                   **{k: v for k, v in given.items() if v is not None})
         labels = np.full(frame.n, -1, dtype=np.int32)
         labels[finite] = clus.fit_predict(pts[finite])
         return Segmentation(labels, describe(pts, labels, ["cluster"] * (int(labels.max()) + 1)),
                             method="dbscan" if args.dbscan is not None else "euclidean")
     return _organized(frame, args, pts)
+
+
+def _horizontal(frame, args):
+    from mks.geometry.horizontal import HorizontalSettings, segment_horizontal
+
+    kw = {}
+    for opt, key in (("max_tilt", "max_tilt_deg"), ("distance", "layer_distance"),
+                     ("tolerance", "cluster_tolerance"), ("min_size", "min_points")):
+        if getattr(args, opt) is not None:
+            kw[key] = getattr(args, opt)
+    if not frame.finite_mask().any():
+        raise InputError(f"horizontal surfaces: all {frame.n} points of the cloud are NaN")
+    return segment_horizontal(frame, HorizontalSettings(**kw))
 
 
 def _organized(frame, args, pts):
@@ -191,9 +240,7 @@ def open_cloud(args):
     """
     import mks.io
 
-    out = check_output_path(args.output, force=args.force)
-    if args.json not in (None, "-"):
-        check_output_path(args.json, force=args.force)
+    out = check_output_paths(args.output, None if args.json in (None, "-") else args.json, force=args.force)[0]
     frame = mks.io.read(args.input)
     if frame.n == 0:
         raise InputError(f"{args.input}: the cloud has no points")

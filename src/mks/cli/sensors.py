@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import argparse
 
-from mks.cli._common import check_output_path, print_json
+from mks.cli._common import check_output_path, print_json, write_text
 
 
 def register(sub) -> None:
@@ -23,6 +23,9 @@ def register(sub) -> None:
     p.add_argument("--png", metavar="FILE", help="draw the sensor graph into a PNG file")
     p.add_argument("--json", action="store_true", help="print the listing as JSON")
     p.add_argument("--force", action="store_true", help="overwrite existing output files")
+    from mks.cli._common import add_allow_path
+
+    add_allow_path(p)
     p.set_defaults(func=run)
 
 
@@ -46,14 +49,17 @@ def run(args) -> int | None:
     if args.programs and not (args.spec or args.example):
         _print_programs(args.json)
         return None
-    kernel = load_kernel(args)
+    with load_kernel(args) as kernel:  # closing releases the drivers (files, bags, sessions)
+        return _run(args, kernel)
+
+
+def _run(args, kernel) -> int | None:
     if args.dot:
         dot = kernel.to_dot()
         if args.dot == "-":
             print(dot, end="")
         else:
-            out = check_output_path(args.dot, force=args.force)
-            out.write_text(dot)
+            write_text(check_output_path(args.dot, force=args.force), dot, force=args.force)
     if args.png:
         from mks.sensors.drawing import draw_graph
 
@@ -104,6 +110,9 @@ def listing_of(kernel) -> dict:
         if m.kind == "feature":
             d["reference"] = {k: ("*" if v is None else v) for k, v in m.reference.items()}
             d["tolerance"] = m.tolerance
+        elif m.kind == "hough":
+            d["shape"] = m.shape
+            d["params"] = dict(m.params)
         else:
             d["file"] = str(m.file)
         models.append(d)
@@ -116,8 +125,7 @@ def listing_of(kernel) -> dict:
 
 
 def _print_programs(as_json: bool) -> None:
-    from mks.sensors.physical import drivers
-    from mks.sensors.programs import available
+    from mks.sensors.registry import available, drivers
 
     progs = available()
     if as_json:

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mks.cli._common import check_output_path, parse_floats, parse_key_values, write_json
+from mks.cli._common import check_output_paths, parse_floats, parse_key_values, write_json
 from mks.errors import ConfigError, InputError
 
 SENSOR_KINDS = ("rgbd", "stereo", "laser", "camera", "tactile")
@@ -57,6 +57,9 @@ def register(subparsers) -> None:
     p.add_argument("--out", metavar="FRAME.pcd", help="output frame (.pcd, .ply, .npz, .csv); sidecar FRAME.json")
     p.add_argument("--encoding", help="file encoding (PCD: binary_compressed, binary, ascii)")
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
+    from mks.cli._common import add_allow_path
+
+    add_allow_path(p)
     p.set_defaults(func=run)
 
 
@@ -82,8 +85,7 @@ def run(args) -> int | None:
     from mks.io import format_of
 
     format_of(out)
-    check_output_path(out, force=args.force)
-    check_output_path(sidecar, force=args.force)
+    check_output_paths(out, sidecar, force=args.force)
 
     frame = simulate(args.example if args.example else args.scene, args.sensor, pose=args.pose,
                      look_at_text=args.look_at, seed=args.seed, settings_text=args.set, stamp=args.stamp,

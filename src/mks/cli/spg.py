@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mks.cli._common import check_output_path, parse_key_values, print_json
+from mks.cli._common import atomic_writer, check_output_path, parse_key_values, print_json
 from mks.errors import ConfigError, FormatError
 
 _TABLES = (".csv", ".tsv")
@@ -102,7 +102,8 @@ def run(args) -> int:
     if args.json:
         print_json({"fields": fields, "neighbors": [nb.tolist() for nb in neighbor_lists(G)]})
     elif out is not None:
-        sp.save_npz(out, G, compressed=True)
+        with atomic_writer(out, force=args.force) as fh:
+            sp.save_npz(fh, G, compressed=True)
         print(f"{out}: {G.shape[0]} nodes, {G.nnz // 2} edges")
     else:
         n_comp, _ = connected_components(G)

@@ -1,6 +1,7 @@
-"""Small data files bundled with mks (a synthetic organized tabletop frame for examples and the README).
+"""Data for mks: a bundled synthetic tabletop frame, and the registry of real data ``mks data fetch`` gets.
 
 ``sample_path()`` gives the path of the bundled ``tabletop.pcd``; :mod:`mks.data.make_sample` regenerates it.
+:mod:`mks.data.registry` lists the real data files and :mod:`mks.data.fetch` fetches them into the user cache.
 """
 from __future__ import annotations
 

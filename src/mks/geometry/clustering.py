@@ -19,8 +19,9 @@ import numba
 import numpy as np
 from scipy.spatial import cKDTree
 
-from mks.errors import InputError
 from mks.geometry.organized import relabel_by_size
+from mks.spatial.kdtree import build_tree, check_tree
+from mks.validation import SettingError, as_points, check_int, check_positive
 
 
 @numba.njit(cache=True)
@@ -74,18 +75,6 @@ def pair_components(n: int, pairs: np.ndarray) -> np.ndarray:
     return _union_pairs(int(n), pairs)
 
 
-def _check_points(points, name: str = "points") -> np.ndarray:
-    pts = np.asarray(points)
-    if pts.ndim != 2 or pts.shape[1] != 3:
-        raise InputError(f"{name} must have shape (N, 3), got {pts.shape}")
-    if pts.dtype.kind not in "fiu":
-        raise InputError(f"{name} must be numeric, got dtype {pts.dtype}")
-    pts = pts.astype(np.float64, copy=False)
-    if len(pts) and not np.isfinite(pts).all():
-        raise InputError(f"{name} hold NaN or infinite coordinates; drop them first (Frame.finite())")
-    return pts
-
-
 @dataclasses.dataclass
 class EuclideanClustering:
     """Euclidean (single-linkage) or DBSCAN clustering of a point set.
@@ -122,24 +111,53 @@ class EuclideanClustering:
     condition: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None
 
     def __post_init__(self):
-        if not (np.isfinite(self.tolerance) and self.tolerance > 0):
-            raise InputError(f"tolerance must be a positive number of metres, got {self.tolerance!r}")
+        check_positive(self.tolerance, "tolerance")
         if self.min_size < 1 or (self.max_size is not None and self.max_size < self.min_size):
-            raise InputError(f"cluster sizes must satisfy 1 <= min_size <= max_size, got {self.min_size}, "
-                             f"{self.max_size}")
-        if self.min_samples < 1:
-            raise InputError(f"min_samples must be >= 1, got {self.min_samples}")
+            raise SettingError(f"cluster sizes must satisfy 1 <= min_size <= max_size, got {self.min_size}, "
+                               f"{self.max_size}")
+        check_int(self.min_samples, "min_samples", minimum=1)
 
-    def fit(self, points: np.ndarray) -> "EuclideanClustering":
-        """Cluster ``points`` (N, 3) metres; sets ``labels_`` and ``core_``."""
-        pts = _check_points(points)
+    def fit(self, points: np.ndarray, *, tree: cKDTree | None = None) -> "EuclideanClustering":
+        """Cluster ``points`` and set ``labels_`` and ``core_``.
+
+        Parameters
+        ----------
+        points : Frame or array_like, shape (N, 3)
+            Locations in metres. NaN policy: a row holding NaN or inf raises
+            :class:`~mks.errors.InputError` (``as_points(nan="raise")``); drop them first (``Frame.finite()``).
+        tree : scipy.spatial.cKDTree, optional
+            Prebuilt index over exactly these points (``mks.spatial.kdtree.build_tree(points)``); built here
+            when None.
+
+        Returns
+        -------
+        EuclideanClustering
+            ``self``.
+        """
+        pts = as_points(points, nan="raise", name="points")
         n = len(pts)
+        if tree is not None:
+            tree = check_tree(tree, n)
         if n == 0:
             self.labels_ = np.zeros(0, dtype=np.int32)
             self.core_ = np.zeros(0, dtype=bool)
             return self
-        tree = cKDTree(pts)
-        if self.dbscan:
+        if tree is None:
+            tree = build_tree(pts)
+        groups = coincident_groups(pts) if self.condition is None else None
+        if groups is not None:
+            # Coincident points always link: cluster each location once, weighted by its multiplicity (exact;
+            # 20,000 identical points would otherwise give 2·10⁸ pairs).
+            loc, first, inverse = groups
+            mult = np.bincount(inverse, minlength=len(loc))
+            sub = build_tree(loc)
+            if self.dbscan:
+                lab_u, core_u = self._dbscan(loc, sub, weights=mult, rank=first)
+            else:
+                lab_u = pair_components(len(loc), sub.query_pairs(self.tolerance, output_type="ndarray"))
+                core_u = np.ones(len(loc), dtype=bool)
+            labels, core = _first_node_order(lab_u[inverse]), core_u[inverse]
+        elif self.dbscan:
             labels, core = self._dbscan(pts, tree)
         else:
             pairs = tree.query_pairs(self.tolerance, output_type="ndarray")
@@ -150,15 +168,22 @@ class EuclideanClustering:
         self.core_ = core
         return self
 
-    def fit_predict(self, points: np.ndarray) -> np.ndarray:
+    def fit_predict(self, points: np.ndarray, *, tree: cKDTree | None = None) -> np.ndarray:
         """:meth:`fit` and return ``labels_``."""
-        return self.fit(points).labels_
+        return self.fit(points, tree=tree).labels_
 
-    def _dbscan(self, pts: np.ndarray, tree: cKDTree) -> tuple[np.ndarray, np.ndarray]:
+    def _dbscan(self, pts: np.ndarray, tree: cKDTree, *, weights: np.ndarray | None = None,
+                rank: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         # One pair query serves the neighbour counts, the core-core links and the border assignment.
+        # ``weights``: points at each location (coincident points collapsed); ``rank``: each location's first
+        # original index, for the same tie-break as on the full cloud.
         n = len(pts)
         pairs = tree.query_pairs(self.tolerance, output_type="ndarray")
-        counts = np.bincount(pairs.reshape(-1), minlength=n) + 1
+        if weights is None:
+            counts = np.bincount(pairs.reshape(-1), minlength=n) + 1
+        else:
+            counts = (np.bincount(pairs[:, 0], weights=weights[pairs[:, 1]], minlength=n)
+                      + np.bincount(pairs[:, 1], weights=weights[pairs[:, 0]], minlength=n) + weights)
         core = counts >= self.min_samples
         labels = np.full(n, -1, dtype=np.int32)
         if not core.any():
@@ -173,16 +198,54 @@ class EuclideanClustering:
             border = np.where(ci[ci ^ cj], mixed[:, 1], mixed[:, 0])
             anchor = np.where(ci[ci ^ cj], mixed[:, 0], mixed[:, 1])
             d2 = ((pts[border] - pts[anchor]) ** 2).sum(axis=1)
-            order = np.lexsort((anchor, d2, border))
+            order = np.lexsort((anchor if rank is None else rank[anchor], d2, border))
             border, anchor = border[order], anchor[order]
             first = np.r_[True, border[1:] != border[:-1]]
             labels[border[first]] = labels[anchor[first]]
         return labels, core
 
 
+def coincident_groups(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Distinct locations of ``pts`` (N, 3) if some rows coincide exactly, else None.
+
+    Returns ``(locations (U, 3), first (U,), inverse (N,))``: each location's first row, and each row's
+    location. A sort on x first, so clouds without repeated x pay O(N log N) for one column only.
+    """
+    if len(pts) < 2:
+        return None
+    x = np.sort(pts[:, 0])
+    if not (x[1:] == x[:-1]).any():
+        return None
+    rows = np.ascontiguousarray(pts, dtype=np.float64)
+    rows = rows + 0.0  # -0.0 and 0.0 are the same location
+    _, first, inverse = np.unique(rows.view(np.dtype((np.void, 24))).reshape(-1), return_index=True,
+                                  return_inverse=True)
+    if len(first) == len(pts):
+        return None
+    order = np.argsort(first, kind="stable")  # locations in order of their first row
+    remap = np.empty_like(order)
+    remap[order] = np.arange(len(order))
+    return rows[first[order]], first[order], remap[inverse.reshape(-1)]
+
+
+def _first_node_order(labels: np.ndarray) -> np.ndarray:
+    """Renumber component ids ``>= 0`` in order of each component's first row (as :func:`pair_components`)."""
+    out = np.full(labels.shape, -1, dtype=np.int32)
+    sel = labels >= 0
+    if not sel.any():
+        return out
+    ids, first = np.unique(labels[sel], return_index=True)
+    rank = np.empty(int(ids.max()) + 1, dtype=np.int32)
+    rank[ids[np.argsort(first, kind="stable")]] = np.arange(len(ids), dtype=np.int32)
+    out[sel] = rank[labels[sel]]
+    return out
+
+
 def euclidean_clusters(points: np.ndarray, *, tolerance: float = 0.02, min_size: int = 1,
-                       max_size: int | None = None, dbscan: bool = False, min_samples: int = 5) -> np.ndarray:
-    """Cluster labels of ``points`` (N, 3); see :class:`EuclideanClustering` for the parameters.
+                       max_size: int | None = None, dbscan: bool = False, min_samples: int = 5,
+                       tree: cKDTree | None = None) -> np.ndarray:
+    """Cluster labels of ``points`` (N, 3); see :class:`EuclideanClustering` for the parameters, the NaN
+    policy (raise) and ``tree``.
 
     Returns
     -------
@@ -190,4 +253,4 @@ def euclidean_clusters(points: np.ndarray, *, tolerance: float = 0.02, min_size:
         Cluster ids numbered by decreasing size; -1 for noise and for clusters outside the size range.
     """
     return EuclideanClustering(tolerance=tolerance, min_size=min_size, max_size=max_size, dbscan=dbscan,
-                               min_samples=min_samples).fit_predict(points)
+                               min_samples=min_samples).fit_predict(points, tree=tree)

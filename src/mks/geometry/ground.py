@@ -26,7 +26,7 @@ from scipy.sparse.linalg import spsolve
 
 from mks.errors import InputError
 from mks.frame import Frame
-from mks.geometry._rows import column_mean
+from mks.validation import as_points, check_positive
 
 
 @dataclasses.dataclass
@@ -48,6 +48,12 @@ class GroundFilter:
     low_outlier : float
         Metres below the median of the 5x5-cell neighbourhood at which a cell minimum is an outlier (multipath
         and other false low returns) and is ignored; ``inf`` disables the test.
+    max_cells : int
+        Most cells the grid may have; a larger grid (a tiny ``cell`` over a wide area) raises
+        :class:`~mks.errors.InputError` before memory is taken. Far outliers (points separated from the bulk
+        of the cloud by an empty gap wider than ``max(10 * max_window, 100 * cell)`` and holding under 1 % of
+        the points) are left out of the grid with a warning and are not ground, so one stray point kilometres
+        away does not size the grid.
 
     Attributes
     ----------
@@ -65,28 +71,36 @@ class GroundFilter:
     threshold: float = 0.5
     scalar: float = 1.25
     low_outlier: float = 5.0
+    max_cells: int = 20_000_000
 
     def __post_init__(self):
         for name in ("cell", "max_window", "threshold"):
-            v = getattr(self, name)
-            if not (np.isfinite(v) and v > 0):
-                raise InputError(f"ground filter: {name} must be a positive number, got {v!r}")
+            check_positive(getattr(self, name), f"ground filter: {name}")
         for name in ("slope", "scalar"):
-            v = getattr(self, name)
-            if not (np.isfinite(v) and v >= 0):
-                raise InputError(f"ground filter: {name} must be a non-negative number, got {v!r}")
-        if not self.low_outlier > 0:
-            raise InputError(f"ground filter: low_outlier must be positive (or inf), got {self.low_outlier!r}")
+            check_positive(getattr(self, name), f"ground filter: {name}", allow_zero=True)
+        check_positive(self.low_outlier, "ground filter: low_outlier", allow_inf=True)
+        check_positive(self.max_cells, "ground filter: max_cells")
 
     def fit(self, points: np.ndarray) -> "GroundFilter":
-        """Build the bare-earth model from ``points`` (N, 3) metres and classify them (``ground_``)."""
+        """Build the bare-earth model from ``points`` (N, 3) metres and classify them (``ground_``).
+
+        NaN policy: a row holding NaN or inf raises :class:`~mks.errors.InputError` (``as_points(nan="raise")``);
+        :func:`classify_ground` drops them for a frame.
+        """
         pts = _check_points(points)
-        self.origin_ = pts[:, :2].min(axis=0)
-        rc = np.floor((pts[:, :2] - self.origin_) / self.cell).astype(np.int64)
+        used = self._grid_points(pts)
+        grid_pts = pts[used]
+        self.origin_ = grid_pts[:, :2].min(axis=0)
+        rc = np.floor((grid_pts[:, :2] - self.origin_) / self.cell).astype(np.int64)
         shape = tuple(rc.max(axis=0) + 1)
         zmin = np.full(shape, np.inf)
-        np.minimum.at(zmin, (rc[:, 0], rc[:, 1]), pts[:, 2])
+        np.minimum.at(zmin, (rc[:, 0], rc[:, 1]), grid_pts[:, 2])
         filled = np.isfinite(zmin)
+        _check_occupancy(filled, self.cell)
+        if self._far_message:
+            import warnings
+
+            warnings.warn(self._far_message, stacklevel=2)
         if np.isfinite(self.low_outlier):
             surf = _inpaint(zmin, filled)
             med = ndimage.median_filter(surf, size=5, mode="nearest")
@@ -95,21 +109,64 @@ class GroundFilter:
         objects = self._progressive_opening(surface)
         self.dem_ = _inpaint(surface, filled & ~objects)
         self.ground_ = self.predict(pts)
+        self.ground_[~used] = False
         return self
+
+    def _grid_points(self, pts: np.ndarray) -> np.ndarray:
+        """Mask of the points that size the grid: all but far outliers; raise if the grid is still too large."""
+        n = len(pts)
+        used = np.ones(n, dtype=bool)
+        gap = max(10.0 * self.max_window, 100.0 * self.cell)
+        for axis in (0, 1):
+            order = np.argsort(pts[:, axis], kind="stable")
+            v = pts[order, axis]
+            cuts = np.flatnonzero(np.diff(v) > gap) + 1
+            if len(cuts) == 0:
+                continue
+            bounds = np.r_[0, cuts, n]
+            sizes = np.diff(bounds)
+            small = sizes <= max(0.01 * n, 1)
+            small[np.argmax(sizes)] = False
+            for k in np.flatnonzero(small):
+                used[order[bounds[k]:bounds[k + 1]]] = False
+        if not used.any():
+            used[:] = True
+        n_far = int(n - used.sum())
+        self._far_message = (f"ground filter: {n_far} point(s) lie more than {gap:g} m from the bulk of the cloud; "
+                             "left out of the grid and not ground") if n_far else ""
+        radii = int(np.ceil(self.max_window / self.cell))
+        if radii > _MAX_OPENING_STEPS:
+            raise InputError(f"ground filter: max_window / cell = {self.max_window:g} / {self.cell:g} makes {radii} "
+                             f"opening steps, more than {_MAX_OPENING_STEPS}; use a larger cell")
+        span = pts[used, :2].max(axis=0) - pts[used, :2].min(axis=0)
+        with np.errstate(over="ignore", invalid="ignore"):
+            cells = np.floor(span / self.cell) + 1
+            total = float(np.prod(cells))
+        if np.isfinite(total) and total * radii * radii > _MAX_OPENING_WORK:
+            raise InputError(f"ground filter: a grid of {total:.3g} cells opened in {radii} steps of {self.cell:g} m "
+                             f"(max_window {self.max_window:g} m) is too much work; use a larger cell")
+        if not np.isfinite(total) or total > self.max_cells:
+            raise InputError(f"ground filter: the cloud spans {span[0]:.4g} x {span[1]:.4g} m, a grid of "
+                             f"{total:.3g} cells of {self.cell:g} m, more than max_cells {self.max_cells}; "
+                             "use a larger cell")
+        return used
 
     def fit_predict(self, points: np.ndarray) -> np.ndarray:
         """:meth:`fit` and return ``ground_``."""
         return self.fit(points).ground_
 
     def predict(self, points: np.ndarray) -> np.ndarray:
-        """Ground mask (N,) of points in the fitted area: within the slope-scaled threshold of the DEM."""
+        """Ground mask (N,) of points in the fitted area: within the slope-scaled threshold of the DEM (NaN
+        policy: raise, as :meth:`fit`)."""
         if not hasattr(self, "dem_"):
             raise InputError("ground filter: call fit() before predict()")
         pts = _check_points(points)
         # Cell centres sit at (i + 0.5) * cell, so a point's fractional cell coordinate is shifted by 0.5.
         coords = ((pts[:, :2] - self.origin_) / self.cell - 0.5).T
         dem = ndimage.map_coordinates(self.dem_, coords, order=1, mode="nearest")
-        gr, gc = np.gradient(self.dem_, self.cell)
+        # A grid of one row or column has no slope across it (np.gradient needs two samples).
+        gr = np.gradient(self.dem_, self.cell, axis=0) if self.dem_.shape[0] > 1 else np.zeros_like(self.dem_)
+        gc = np.gradient(self.dem_, self.cell, axis=1) if self.dem_.shape[1] > 1 else np.zeros_like(self.dem_)
         grad = np.hypot(gr, gc)
         slope = ndimage.map_coordinates(grad, coords, order=1, mode="nearest")
         return np.abs(pts[:, 2] - dem) <= self.threshold + self.scalar * slope
@@ -122,6 +179,10 @@ class GroundFilter:
                                   radius, ndimage.maximum_filter1d, np.maximum)
             objects |= current - opened > self.slope * radius * self.cell
             current = opened
+            if current.min() == current.max():
+                # The opening of a constant surface is itself: no later step can mark a cell (an exact early
+                # stop, once the disk spans the grid; it bounds the cost of small grids with large windows).
+                break
         return objects
 
 
@@ -186,32 +247,43 @@ def _inpaint(values: np.ndarray, known: np.ndarray) -> np.ndarray:
     return out
 
 
+# The in-painting solves one sparse system over the empty cells; beyond this many, a grid that is nearly all
+# empty (a cell far below the point spacing) would take gigabytes in the sparse factorization.
+_MAX_EMPTY_CELLS = 100_000
+# The progressive opening does about cells x steps² element operations (steps = max_window / cell).
+_MAX_OPENING_STEPS = 1000
+_MAX_OPENING_WORK = 1e10
+_MIN_FILLED_FRACTION = 0.05
+
+
+def _check_occupancy(filled: np.ndarray, cell: float) -> None:
+    empty = int(filled.size - np.count_nonzero(filled))
+    if empty > _MAX_EMPTY_CELLS and filled.mean() < _MIN_FILLED_FRACTION:
+        raise InputError(f"ground filter: only {100 * filled.mean():.2g} % of the {filled.shape[0]} x "
+                         f"{filled.shape[1]} grid cells of {cell:g} m hold a point: the cell is much smaller than "
+                         "the point spacing; use a larger cell (about the point spacing)")
+
+
 def _check_points(points) -> np.ndarray:
-    pts = np.asarray(points)
-    if pts.ndim != 2 or pts.shape[1] != 3:
-        raise InputError(f"ground filter: points must have shape (N, 3), got {pts.shape}")
-    pts = pts.astype(np.float64, copy=False)
-    if len(pts) < 3:
-        raise InputError(f"ground filter: needs at least 3 points, got {len(pts)}")
-    if not np.isfinite(pts).all():
-        raise InputError("ground filter: points hold NaN or infinite coordinates; drop them first (Frame.finite())")
-    return pts
+    return as_points(points, nan="raise", min_points=3, name="ground filter: points")
 
 
 def classify_ground(frame: Frame, *, settings: GroundFilter | None = None) -> np.ndarray:
-    """Ground mask (N,) of a frame's points; non-finite points are not ground.
+    """Ground mask (N,) of a frame's points; non-finite points are not ground (NaN policy: drop, and report
+    them as not ground).
 
     Coordinates are shifted by their mean in float64 before filtering, so that UTM coordinates stored as float32
     keep their precision.
     """
     filt = dataclasses.replace(settings) if settings is not None else GroundFilter()
-    finite = frame.finite_mask()
-    if finite.sum() < 3:
-        raise InputError(f"ground filter: needs at least 3 finite points, the frame has {int(finite.sum())}")
-    pts = np.asarray(frame.xyz, dtype=np.float64)[finite]
-    pts = pts - column_mean(pts)
+    try:
+        pts, rows = as_points(frame, nan="drop", min_points=3, name="ground filter: frame", return_index=True)
+    except InputError as exc:
+        raise InputError(f"{exc} (the frame has {frame.n} rows)") from None
+    # The median, not the mean: one far outlier must not shift the bulk of the cloud away from float precision.
+    pts = pts - np.median(pts, axis=0)
     out = np.zeros(frame.n, dtype=bool)
-    out[finite] = filt.fit_predict(pts)
+    out[rows] = filt.fit_predict(pts)
     return out
 
 

@@ -22,7 +22,9 @@ from mks.errors import InputError
 from mks.frame import Frame
 from mks.geometry._rows import column_mean, finite_rows, row_dot
 from mks.geometry.normals import estimate_normals_array
+from mks.spatial.kdtree import build_tree, check_tree
 from mks.transform import check_transform
+from mks.validation import as_normals, as_points, check_choice, check_fraction, check_int, check_positive
 
 METHODS = ("point_to_plane", "point_to_point")
 
@@ -60,13 +62,6 @@ class IcpResult:
     inliers: np.ndarray = dataclasses.field(repr=False, default_factory=lambda: np.zeros(0, dtype=np.int64))
     correspondences: np.ndarray = dataclasses.field(repr=False,
                                                     default_factory=lambda: np.zeros(0, dtype=np.int64))
-
-
-def _as_points(obj, name: str) -> np.ndarray:
-    pts = obj.xyz if isinstance(obj, Frame) else np.asarray(obj)
-    if pts.ndim != 2 or pts.shape[1] != 3:
-        raise InputError(f"icp: {name} points must have shape (N, 3), got {pts.shape}")
-    return np.asarray(pts, dtype=np.float64)
 
 
 def kabsch(source: np.ndarray, target: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
@@ -126,7 +121,7 @@ def _trim(dist: np.ndarray, fraction: float) -> np.ndarray:
 def icp(source, target, *, target_normals: np.ndarray | None = None, T_init: np.ndarray | None = None,
         method: str = "point_to_plane", max_iterations: int = 30,
         max_correspondence_distance: float | None = None, trim_fraction: float = 0.9,
-        tolerance: float = 1e-6, normal_k: int = 16, workers: int = -1) -> IcpResult:
+        tolerance: float = 1e-6, normal_k: int = 16, workers: int = -1, tree: cKDTree | None = None) -> IcpResult:
     """Refine the pose of ``source`` on ``target``.
 
     Parameters
@@ -152,6 +147,10 @@ def icp(source, target, *, target_normals: np.ndarray | None = None, T_init: np.
         Neighbours for estimating target normals when needed.
     workers : int
         Threads for the nearest-neighbour queries.
+    tree : scipy.spatial.cKDTree, optional
+        Prebuilt index over exactly the target's points (``mks.spatial.kdtree.build_tree(target)``); the target
+        must then be all finite (with finite normals for point-to-plane). Built here when None (and shared with the
+        estimation of missing target normals).
 
     Returns
     -------
@@ -160,40 +159,51 @@ def icp(source, target, *, target_normals: np.ndarray | None = None, T_init: np.
     Raises
     ------
     InputError
-        Bad method or settings, fewer than 3 finite source or target points, or malformed arrays.
+        Fewer than 3 finite source or target points, malformed arrays, or a tree over other points.
+    SettingError
+        Bad method or settings (a :class:`~mks.errors.ConfigError`, and an InputError too).
+
+    Notes
+    -----
+    NaN policy: rows of ``source`` and ``target`` holding NaN or inf (and target rows with non-finite normals)
+    are dropped (``as_points(nan="drop")``); the indices of the result count rows of the inputs.
     """
-    if method not in METHODS:
-        raise InputError(f"icp: method must be one of {METHODS}, got {method!r}")
-    if not (0 < trim_fraction <= 1):
-        raise InputError(f"icp: trim_fraction must be in (0, 1], got {trim_fraction!r}")
-    if int(max_iterations) != max_iterations or max_iterations < 1:
-        raise InputError(f"icp: max_iterations must be a positive integer, got {max_iterations!r}")
-    if max_correspondence_distance is not None and not max_correspondence_distance > 0:
-        raise InputError(f"icp: max_correspondence_distance must be > 0, got {max_correspondence_distance!r}")
-    if not tolerance >= 0:
-        raise InputError(f"icp: tolerance must be >= 0, got {tolerance!r}")
-    src_all = _as_points(source, "source")
-    tgt_all = _as_points(target, "target")
+    check_choice(method, METHODS, "icp: method")
+    check_fraction(trim_fraction, "icp: trim_fraction", low_open=True)
+    check_int(max_iterations, "icp: max_iterations", minimum=1)
+    if max_correspondence_distance is not None:
+        check_positive(max_correspondence_distance, "icp: max_correspondence_distance", allow_inf=True)
+    check_positive(tolerance, "icp: tolerance", allow_zero=True)
+    src_all = as_points(source, nan="keep", name="icp: source")
+    tgt_all = as_points(target, nan="keep", name="icp: target")
     if target_normals is None and isinstance(target, Frame) and target.has_normals:
         target_normals = target.normals
     src_rows = np.flatnonzero(finite_rows(src_all))
     tgt_ok = finite_rows(tgt_all)
+    if tree is not None:
+        if not tgt_ok.all():
+            raise InputError(f"icp: tree= needs an all-finite target; {int((~tgt_ok).sum())} target row(s) hold "
+                             "NaN or inf")
+        tree = check_tree(tree, len(tgt_all), name="icp: tree")
     if method == "point_to_plane":
         if target_normals is None:
-            target_normals, _ = estimate_normals_array(tgt_all, k=normal_k, workers=workers)
-        nrm_all = np.asarray(target_normals, dtype=np.float64)
-        if nrm_all.shape != tgt_all.shape:
-            raise InputError(f"icp: target_normals must have shape {tgt_all.shape}, got {nrm_all.shape}")
+            if tree is None and tgt_ok.all():
+                tree = build_tree(tgt_all)  # shared by the normal estimation and the matching
+            target_normals, _ = estimate_normals_array(tgt_all, k=normal_k, workers=workers, tree=tree)
+        nrm_all = as_normals(target_normals, n=len(tgt_all), nan="keep", name="icp: target_normals")
         tgt_ok &= finite_rows(nrm_all)
     tgt_rows = np.flatnonzero(tgt_ok)
     if len(src_rows) < 3 or len(tgt_rows) < 3:
         raise InputError(f"icp needs at least 3 finite points in source and target (with finite normals for "
                          f"point_to_plane); got {len(src_rows)} and {len(tgt_rows)}")
     src = src_all[src_rows]
-    tgt = tgt_all[tgt_rows]
-    nrm = nrm_all[tgt_rows] if method == "point_to_plane" else None
+    every = len(tgt_rows) == len(tgt_all)  # no copy of a large, clean target (ICP is called once per hypothesis)
+    tgt = tgt_all if every else tgt_all[tgt_rows]
+    nrm = (nrm_all if every else nrm_all[tgt_rows]) if method == "point_to_plane" else None
     T = np.eye(4) if T_init is None else check_transform(T_init, "T_init")
-    tree = cKDTree(tgt)
+    if tree is None or len(tgt_rows) != len(tgt_all):
+        # A given tree indexes every target row; rows dropped for their normals need a tree of their own.
+        tree = build_tree(tgt)
     ub = np.inf if max_correspondence_distance is None else float(max_correspondence_distance)
     centred = src - column_mean(src)
     extent = float(np.sqrt(row_dot(centred, centred).max()))

@@ -14,13 +14,15 @@ distance of the neighbours to their least-squares plane, ``sqrt(λ0)``, is at mo
 from __future__ import annotations
 
 import numpy as np
-import numba
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from mks.errors import InputError
 from mks.frame import Frame
+from mks.geometry import _normals_kernels as _kern
 from mks.geometry._rows import column_mean, finite_rows
+from mks.spatial.kdtree import build_tree, check_tree, record_build
+from mks.validation import as_points, check_int, check_positive
 
 try:  # optional accelerator for k-NN queries; results are the same with scipy's cKDTree
     import pykdtree.kdtree as _pykdtree
@@ -52,66 +54,11 @@ def eig_sym3(cov6: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     -----
     Trigonometric solution of the characteristic cubic (Smith 1961) on the matrix scaled to unit maximum entry,
     then the eigenvector as the largest cross product of two rows of ``A - λ0 I``. This is several times faster
-    than batched ``numpy.linalg.eigh`` and agrees with it to ~1e-9 relative.
+    than batched ``numpy.linalg.eigh`` and agrees with it to ~1e-9 relative; a parallel numba kernel, one matrix per
+    iteration.
     """
-    c = np.asarray(cov6, dtype=np.float64)
-    # Column by column throughout: numpy is slow on (M, 3) and (M, 6) arrays' short axis.
-    cols = [c[:, j] for j in range(6)]
-    with np.errstate(invalid="ignore"):
-        scale = np.maximum.reduce([np.abs(col) for col in cols])
-    ok = np.isfinite(scale) & (scale > 0)
-    s = np.where(ok, scale, 1.0)
-    xx, xy, xz, yy, yz, zz = (col / s for col in cols)
-    q = (xx + yy + zz) / 3.0
-    p1 = xy * xy + xz * xz + yz * yz
-    dx, dy, dz = xx - q, yy - q, zz - q
-    p = np.sqrt(np.maximum((dx * dx + dy * dy + dz * dz + 2.0 * p1) / 6.0, 0.0))
-    pz = p > 1e-300
-    inv = np.where(pz, 1.0 / np.where(pz, p, 1.0), 0.0)
-    # det((A - qI) / p) / 2
-    r = 0.5 * inv ** 3 * (dx * (dy * dz - yz * yz) - xy * (xy * dz - yz * xz) + xz * (xy * yz - dy * xz))
-    phi = np.arccos(np.clip(r, -1.0, 1.0)) / 3.0
-    l2 = q + 2.0 * p * np.cos(phi)
-    l0 = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
-    l1 = 3.0 * q - l2 - l0
-    # Rows of A - l0 I; the null vector is the best-conditioned cross product of two rows.
-    a0, b1, c2 = xx - l0, yy - l0, zz - l0
-    rows = ((a0, xy, xz), (xy, b1, yz), (xz, yz, c2))
-    best = None
-    for i, j in ((0, 1), (0, 2), (1, 2)):
-        (u0, u1, u2), (w0, w1, w2) = rows[i], rows[j]
-        cand = (u1 * w2 - u2 * w1, u2 * w0 - u0 * w2, u0 * w1 - u1 * w0)
-        n2 = cand[0] * cand[0] + cand[1] * cand[1] + cand[2] * cand[2]
-        if best is None:
-            best, best_n2 = cand, n2
-        else:
-            take = n2 > best_n2
-            best = tuple(np.where(take, cn, bn) for cn, bn in zip(cand, best))
-            best_n2 = np.where(take, n2, best_n2)
-    nv = np.sqrt(best_n2)
-    good = ok & (nv > 1e-30)
-    # Isotropic matrices (p == 0): every direction is an eigenvector; choose z, deterministic.
-    iso = ok & ~pz
-    with np.errstate(invalid="ignore", divide="ignore"):
-        vx, vy, vz = (b / nv for b in best)
-    vx = np.where(iso, 0.0, vx)
-    vy = np.where(iso, 0.0, vy)
-    vz = np.where(iso, 1.0, vz)
-    bad = ~(good | iso)
-    # The cubic's roots lose precision (~sqrt(eps) * λ2) near repeated roots; the Rayleigh quotient of the
-    # eigenvector is accurate to second order, which matters for λ0 (curvature, plane RMS) on flat patches.
-    ray = (vx * (xx * vx + xy * vy + xz * vz) + vy * (xy * vx + yy * vy + yz * vz)
-           + vz * (xz * vx + yz * vy + zz * vz))
-    fix = good | iso
-    l0 = np.where(fix, np.minimum(ray, l1), l0)
-    l1 = np.where(fix, 3.0 * q - l2 - l0, l1)
-    evals = np.empty((len(c), 3))
-    for j, lam in enumerate((l0, l1, l2)):
-        evals[:, j] = np.where(ok, np.maximum(lam, 0.0) * s, np.nan)
-    v = np.empty((len(c), 3))
-    for j, comp in enumerate((vx, vy, vz)):
-        v[:, j] = np.where(bad, np.nan, comp)
-    return evals, v
+    c = np.ascontiguousarray(cov6, dtype=np.float64).reshape(-1, 6)
+    return _kern.eig_sym3(c)
 
 
 # --------------------------------------------------------------------------------------- neighbourhoods
@@ -128,49 +75,12 @@ def _moments_to_cov(count: np.ndarray, s1: np.ndarray, s2: np.ndarray) -> np.nda
     return cov
 
 
-@numba.njit(cache=True)
-def _gather_cov(pts, idx, n_valid):  # pragma: no cover - compiled
-    """Covariance entries of the rows ``pts[idx[i]]`` (entries >= n_valid are absent), without temporaries."""
-    m, k = idx.shape
-    out = np.empty((m, 6))
-    for i in range(m):
-        c = 0
-        sx = sy = sz = 0.0
-        sxx = sxy = sxz = syy = syz = szz = 0.0
-        for t in range(k):
-            j = idx[i, t]
-            if j >= n_valid:
-                continue
-            x, y, z = pts[j, 0], pts[j, 1], pts[j, 2]
-            c += 1
-            sx += x
-            sy += y
-            sz += z
-            sxx += x * x
-            sxy += x * y
-            sxz += x * z
-            syy += y * y
-            syz += y * z
-            szz += z * z
-        if c < 3:
-            for e in range(6):
-                out[i, e] = np.nan
-            continue
-        mx, my, mz = sx / c, sy / c, sz / c
-        out[i, 0] = sxx / c - mx * mx
-        out[i, 1] = sxy / c - mx * my
-        out[i, 2] = sxz / c - mx * mz
-        out[i, 3] = syy / c - my * my
-        out[i, 4] = syz / c - my * mz
-        out[i, 5] = szz / c - mz * mz
-    return out
-
-
 def _knn_index(pts: np.ndarray):
     """A k-NN tree over ``pts``: pykdtree when installed (faster k-NN queries), else scipy's cKDTree."""
     if _pykdtree is not None:
+        record_build()
         return _pykdtree.KDTree(pts)
-    return cKDTree(pts)
+    return build_tree(pts)
 
 
 def _knn_query(tree, queries: np.ndarray, k: int, *, upper_bound: float = np.inf,
@@ -184,48 +94,62 @@ def _knn_query(tree, queries: np.ndarray, k: int, *, upper_bound: float = np.inf
     return idx[:, None] if idx.ndim == 1 else idx
 
 
-def _knn_cov(pts: np.ndarray, k: int, radius: float | None, workers: int) -> np.ndarray:
-    """Covariance of each point's k nearest neighbours (itself included), optionally limited to a radius."""
+def _knn_cov(pts: np.ndarray, k: int, radius: float | None, workers: int, tree=None,
+             tree_pts: np.ndarray | None = None) -> np.ndarray:
+    """Covariance of each point's k nearest neighbours (itself included), optionally limited to a radius.
+
+    A given ``tree`` indexes ``tree_pts`` (the same rows as ``pts``, possibly not centred); queries are issued in
+    its coordinates.
+    """
     n = len(pts)
     out = np.empty((n, 6))
-    tree = _knn_index(pts)
+    if tree is None:
+        tree, tree_pts = _knn_index(pts), pts
     # Query in a spatially coherent order (a k-d tree's leaf order): neighbouring queries then share tree
     # paths and cache lines, which makes the queries of scrambled clouds several times faster.
     queries = np.arange(n)
     if n > _CHUNK:
-        queries = cKDTree(pts, balanced_tree=False, compact_nodes=False, leafsize=32).indices
+        queries = tree.indices if isinstance(tree, cKDTree) else \
+            build_tree(pts, balanced_tree=False, compact_nodes=False, leafsize=32).indices
     ub = np.inf if radius is None else float(radius)
     for lo in range(0, n, _CHUNK):
         q = queries[lo:lo + _CHUNK]
-        idx = _knn_query(tree, pts[q], k, upper_bound=ub, workers=workers)
-        out[q] = _gather_cov(pts, idx, n)
+        idx = _knn_query(tree, tree_pts[q], k, upper_bound=ub, workers=workers)
+        out[q] = _kern.gather_cov(pts, idx, n)
     return out
 
 
 def _radius_cov(pts: np.ndarray, tree: cKDTree, radius: float) -> np.ndarray:
     """Covariance of all points within ``radius`` of each point (itself included)."""
+    from mks.geometry.clustering import coincident_groups
+
+    groups = coincident_groups(pts)
+    if groups is not None:
+        # Coincident points: sum each distinct location once, weighted by its multiplicity (exact; 20,000
+        # identical points would otherwise list 4·10⁸ pairs).
+        loc, _, inverse = groups
+        mult = np.bincount(inverse, minlength=len(loc)).astype(np.float64)
+        return _radius_moments(loc, build_tree(loc), radius, mult)[inverse]
+    return _radius_moments(pts, tree, radius, None)
+
+
+def _radius_moments(pts: np.ndarray, tree: cKDTree, radius: float, mult: np.ndarray | None) -> np.ndarray:
     pairs = tree.sparse_distance_matrix(tree, radius, output_type="ndarray")
     # The "ndarray" output lists every pair within the radius, each point with itself included.
     i, j = pairs["i"], pairs["j"]
     n = len(pts)
-    cnt = np.bincount(i, minlength=n).astype(np.float64)
-    s1 = np.stack([np.bincount(i, weights=pts[j, c], minlength=n) for c in range(3)], axis=1)
+    w = None if mult is None else mult[j]
+    cnt = np.bincount(i, weights=w, minlength=n).astype(np.float64)
+    s1 = np.stack([np.bincount(i, weights=pts[j, c] if w is None else pts[j, c] * w, minlength=n)
+                   for c in range(3)], axis=1)
     prod = _products(pts)
-    s2 = np.stack([np.bincount(i, weights=prod[j, c], minlength=n) for c in range(6)], axis=1)
+    s2 = np.stack([np.bincount(i, weights=prod[j, c] if w is None else prod[j, c] * w, minlength=n)
+                   for c in range(6)], axis=1)
     return _moments_to_cov(cnt, s1, s2)
 
 
-def _check_points(points) -> np.ndarray:
-    pts = np.asarray(points)
-    if pts.ndim != 2 or pts.shape[1] != 3:
-        raise InputError(f"points must have shape (N, 3), got {pts.shape}")
-    if pts.dtype.kind not in "fiu":
-        raise InputError(f"points must be numeric, got dtype {pts.dtype}")
-    return pts.astype(np.float64, copy=False)
-
-
 def neighbourhood_covariances(points: np.ndarray, *, k: int = 16, radius: float | None = None,
-                              max_nn: int | None = None, workers: int = -1) -> np.ndarray:
+                              max_nn: int | None = None, workers: int = -1, tree=None) -> np.ndarray:
     """Covariance of each point's neighbourhood, shape (N, 6) (entries ``xx xy xz yy yz zz``, m²).
 
     Parameters
@@ -240,33 +164,42 @@ def neighbourhood_covariances(points: np.ndarray, *, k: int = 16, radius: float 
         Cap on the neighbours of a radius search (like Open3D's hybrid search).
     workers : int
         Threads for the k-d tree queries (-1: all cores).
+    tree : scipy.spatial.cKDTree, optional
+        A prebuilt index over the finite rows of ``points``, in order (``build_tree(points)`` when all rows are
+        finite); built here when None.
 
     Returns
     -------
     ndarray, shape (N, 6)
         NaN rows for non-finite points and for neighbourhoods of fewer than 3 points.
+
+    Notes
+    -----
+    NaN policy: rows holding NaN or inf are kept in place and give NaN rows (``as_points(nan="keep")``).
     """
-    pts = _check_points(points)
+    pts = as_points(points, nan="keep", name="points")
     if radius is None:
-        if int(k) != k or k < 3:
-            raise InputError(f"k must be an integer >= 3, got {k!r}")
-    elif not (np.isfinite(radius) and radius > 0):
-        raise InputError(f"radius must be a positive distance in metres, got {radius!r}")
-    if max_nn is not None and (int(max_nn) != max_nn or max_nn < 3):
-        raise InputError(f"max_nn must be an integer >= 3, got {max_nn!r}")
+        check_int(k, "k", minimum=3)
+    else:
+        check_positive(radius, "radius")
+    if max_nn is not None:
+        check_int(max_nn, "max_nn", minimum=3)
     finite = finite_rows(pts)
     out = np.full((len(pts), 6), np.nan)
     m = int(finite.sum())
+    if tree is not None:
+        tree = check_tree(tree, m, name="tree")
     if m == 0:
         return out
     fp = pts[finite]
+    tree_pts = fp
     fp = fp - column_mean(fp)  # centre so that sums of products keep their precision
     if radius is None:
-        cov = _knn_cov(fp, min(int(k), m), None, workers)
+        cov = _knn_cov(fp, min(int(k), m), None, workers, tree, tree_pts)
     elif max_nn is not None:
-        cov = _knn_cov(fp, min(int(max_nn), m), radius, workers)
+        cov = _knn_cov(fp, min(int(max_nn), m), radius, workers, tree, tree_pts)
     else:
-        cov = _radius_cov(fp, cKDTree(fp), float(radius))
+        cov = _radius_cov(fp, build_tree(fp) if tree is None else tree, float(radius))
     out[finite] = cov
     return out
 
@@ -275,9 +208,7 @@ def _orient(normals: np.ndarray, points: np.ndarray, viewpoint) -> np.ndarray:
     vp = np.asarray(viewpoint, dtype=np.float64)
     if vp.shape != (3,) or not np.isfinite(vp).all():
         raise InputError(f"viewpoint must be 3 finite numbers, got {viewpoint!r}")
-    flip = np.einsum("ij,ij->i", normals, vp - points) < 0
-    normals[flip] *= -1.0
-    return normals
+    return _kern.orient(normals, points, vp)
 
 
 def _curvature(evals: np.ndarray) -> np.ndarray:
@@ -290,7 +221,7 @@ def _curvature(evals: np.ndarray) -> np.ndarray:
 
 def estimate_normals_array(points: np.ndarray, *, k: int = 16, radius: float | None = None,
                            max_nn: int | None = None, viewpoint=(0.0, 0.0, 0.0), workers: int = -1,
-                           return_eigenvalues: bool = False):
+                           return_eigenvalues: bool = False, tree=None):
     """PCA normals and surface-variation curvature of an unorganized cloud.
 
     Parameters
@@ -309,6 +240,8 @@ def estimate_normals_array(points: np.ndarray, *, k: int = 16, radius: float | N
         Threads for scipy's k-d tree (-1: all cores); pykdtree, when installed, uses its OpenMP threads.
     return_eigenvalues : bool
         Also return the covariance eigenvalues (N, 3), ascending, in m².
+    tree : scipy.spatial.cKDTree, optional
+        Prebuilt index over the finite rows of ``points`` (see :func:`neighbourhood_covariances`).
 
     Returns
     -------
@@ -318,9 +251,13 @@ def estimate_normals_array(points: np.ndarray, *, k: int = 16, radius: float | N
         ``λ0 / (λ0 + λ1 + λ2)`` in [0, 1/3].
     evals : ndarray, shape (N, 3)
         Only with ``return_eigenvalues``.
+
+    Notes
+    -----
+    NaN policy: kept in place (``as_points(nan="keep")``); NaN rows give NaN normals and curvature.
     """
-    pts = _check_points(points)
-    cov = neighbourhood_covariances(pts, k=k, radius=radius, max_nn=max_nn, workers=workers)
+    pts = as_points(points, nan="keep", name="points")
+    cov = neighbourhood_covariances(pts, k=k, radius=radius, max_nn=max_nn, workers=workers, tree=tree)
     evals, normals = eig_sym3(cov)
     normals = _orient(normals, pts, viewpoint)
     curv = _curvature(evals)
@@ -330,23 +267,6 @@ def estimate_normals_array(points: np.ndarray, *, k: int = 16, radius: float | N
 
 
 # -------------------------------------------------------------------------------------- organized frames
-def _box_sums(integral: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """Per channel, sums over the window of half-size ``r`` (H, W) around every pixel.
-
-    ``integral`` is a zero-padded integral image, channels first: shape (C, H + 1, W + 1). Returns (C, H * W).
-    """
-    h, w = r.shape
-    ii, jj = np.indices((h, w))
-    i0 = np.clip(ii - r, 0, h).ravel()
-    i1 = np.clip(ii + r + 1, 0, h).ravel()
-    j0 = np.clip(jj - r, 0, w).ravel()
-    j1 = np.clip(jj + r + 1, 0, w).ravel()
-    w1 = w + 1
-    a, b, c, d = i1 * w1 + j1, i0 * w1 + j1, i1 * w1 + j0, i0 * w1 + j0
-    flat = integral.reshape(len(integral), -1)
-    return np.stack([ch[a] - ch[b] - ch[c] + ch[d] for ch in flat])
-
-
 def organized_window_sizes(z: np.ndarray, *, window: int = 4, reference_depth: float = 1.0,
                            max_window: int = 12, depth_dependent: bool = True,
                            max_depth_change: float = 0.02) -> np.ndarray:
@@ -399,45 +319,31 @@ def organized_covariances(xyz_image: np.ndarray, *, origin=(0.0, 0.0, 0.0), wind
     if img.ndim != 3 or img.shape[2] != 3:
         raise InputError(f"organized locations must have shape (H, W, 3), got {img.shape}")
     h, w, _ = img.shape
-    valid = np.isfinite(img).all(axis=2)
+    img = np.ascontiguousarray(img)
+    # numba passes: validity, range and centre; the 10-channel integral image; the window moments, O(1) each.
+    valid, rng, centre = _kern.organized_prepare(img, np.asarray(origin, dtype=np.float64).reshape(3))
     if not valid.any():
         return np.full((h * w, 6), np.nan)
-    centre = column_mean(img[valid])
-    x, y, z = (np.where(valid, img[..., c] - centre[c], 0.0) for c in range(3))
-    chans = [valid.astype(np.float64), x, y, z, x * x, x * y, x * z, y * y, y * z, z * z]
-    integral = np.zeros((10, h + 1, w + 1))
-    for c, ch in enumerate(chans):
-        integral[c, 1:, 1:] = ch.cumsum(axis=0).cumsum(axis=1)
-    o = np.asarray(origin, dtype=np.float64)
-    rng = np.sqrt(sum((img[..., c] - o[c]) ** 2 for c in range(3)))
-    r = organized_window_sizes(np.where(valid, rng, np.nan), window=window,
+    integral = _kern.integral_image(img, valid, centre)
+    r = organized_window_sizes(rng, window=window,
                                reference_depth=reference_depth, max_window=max_window,
                                depth_dependent=depth_dependent, max_depth_change=max_depth_change)
-    sums = _box_sums(integral, r)
-    cnt = sums[0]
-    bad = (cnt < np.maximum(3, min_valid * (2 * r.ravel() + 1) ** 2)) | ~valid.ravel()
-    with np.errstate(invalid="ignore", divide="ignore"):
-        mx, my, mz = sums[1] / cnt, sums[2] / cnt, sums[3] / cnt
-        cov = np.empty((h * w, 6))
-        for j, (ch, u, v) in enumerate(((4, mx, mx), (5, mx, my), (6, mx, mz), (7, my, my), (8, my, mz),
-                                        (9, mz, mz))):
-            cov[:, j] = np.where(bad, np.nan, sums[ch] / cnt - u * v)
-    return cov
+    return _kern.window_covariances(integral, np.ascontiguousarray(r, dtype=np.int64), valid, float(min_valid))
 
 
 # ------------------------------------------------------------------------------------------- frame API
-def _frame_covariances(frame: Frame, k, radius, max_nn, organized_kw) -> tuple[np.ndarray, np.ndarray]:
-    pts = np.asarray(frame.xyz, dtype=np.float64)
+def _frame_covariances(frame: Frame, k, radius, max_nn, organized_kw, tree=None) -> tuple[np.ndarray, np.ndarray]:
+    pts = as_points(frame, nan="keep", name="frame")
     if k is None and radius is None and frame.is_organized:
         return pts, organized_covariances(pts.reshape(frame.shape + (3,)), origin=frame.sensor_origin,
                                           **organized_kw)
     if organized_kw:
         raise InputError(f"options {sorted(organized_kw)} apply only to organized frames without k or radius")
-    return pts, neighbourhood_covariances(pts, k=16 if k is None else k, radius=radius, max_nn=max_nn)
+    return pts, neighbourhood_covariances(pts, k=16 if k is None else k, radius=radius, max_nn=max_nn, tree=tree)
 
 
 def estimate_normals(frame: Frame, *, k: int | None = None, radius: float | None = None,
-                     max_nn: int | None = None, viewpoint=None, **organized_kw) -> Frame:
+                     max_nn: int | None = None, viewpoint=None, tree=None, **organized_kw) -> Frame:
     """A frame with ``normal_x normal_y normal_z curvature`` added (float32), layout kept.
 
     Parameters
@@ -452,6 +358,9 @@ def estimate_normals(frame: Frame, *, k: int | None = None, radius: float | None
         At most this many neighbours within ``radius``.
     viewpoint : array_like, shape (3,), optional
         Normals point toward it; default the frame's sensor origin (``frame.sensor_origin``).
+    tree : scipy.spatial.cKDTree, optional
+        Prebuilt index over the frame's finite points, in row order (``build_tree(frame.finite().xyz)``); built
+        here when None. Image windows (organized frames without ``k`` or ``radius``) need no tree.
     **organized_kw
         For an organized frame with neither ``k`` nor ``radius``: integral-image windows over the image with
         ``window``, ``reference_depth``, ``max_window``, ``depth_dependent``, ``max_depth_change``, ``min_valid``
@@ -461,6 +370,11 @@ def estimate_normals(frame: Frame, *, k: int | None = None, radius: float | None
     -------
     Frame
         Same rows and organized shape; NaN normal and curvature where the neighbourhood was too small.
+
+    Notes
+    -----
+    NaN policy: NaN rows are kept and get NaN normals; a frame with no finite point is an
+    :class:`~mks.errors.InputError`.
     """
     if not isinstance(frame, Frame):
         raise InputError(f"estimate_normals needs a Frame, got {type(frame).__name__}; "
@@ -469,7 +383,7 @@ def estimate_normals(frame: Frame, *, k: int | None = None, radius: float | None
         raise InputError("estimate_normals: the frame is empty")
     if not frame.finite_mask().any():
         raise InputError(f"estimate_normals: all {frame.n} points are NaN or inf")
-    pts, cov = _frame_covariances(frame, k, radius, max_nn, organized_kw)
+    pts, cov = _frame_covariances(frame, k, radius, max_nn, organized_kw, tree)
     evals, normals = eig_sym3(cov)
     normals = _orient(normals, pts, frame.sensor_origin if viewpoint is None else viewpoint)
     curv = _curvature(evals)
@@ -518,8 +432,7 @@ def flat_mask(points_or_frame, *, k: int | None = 30, radius: float | None = Non
     max_curvature : float, optional
         Also require ``λ0 / (λ0 + λ1 + λ2) <= max_curvature`` (scale-free).
     """
-    if not (np.isfinite(tolerance) and tolerance >= 0):
-        raise InputError(f"tolerance must be a distance >= 0 in metres, got {tolerance!r}")
+    check_positive(tolerance, "tolerance", allow_zero=True)
     evals = _any_evals(points_or_frame, k, radius, max_nn, organized_kw)
     with np.errstate(invalid="ignore"):
         flat = np.sqrt(evals[:, 0]) <= tolerance

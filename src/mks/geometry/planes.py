@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import numba
 import numpy as np
 from scipy import ndimage
 from scipy.spatial import ConvexHull, QhullError
@@ -201,48 +202,68 @@ def in_convex_polygon(points: np.ndarray, polygon: np.ndarray, normal: np.ndarra
     -------
     ndarray, shape (M,), bool
     """
-    p = np.asarray(points, dtype=np.float64)
+    p = np.ascontiguousarray(points, dtype=np.float64)
     poly = np.asarray(polygon, dtype=np.float64)
-    out = np.zeros(len(p), dtype=bool)
     if len(poly) < 3 or len(p) == 0:
-        return out
+        return np.zeros(len(p), dtype=bool)
     basis = _plane_basis(np.asarray(normal, dtype=np.float64))
-    uv = np.column_stack([dot3(p, basis[0]), dot3(p, basis[1])])
-    puv = poly @ basis.T
-    # The wedge of each point around an interior point (angles of the vertices are increasing for a
-    # counter-clockwise convex polygon), then the side of that wedge's edge: O(M log K) instead of O(M K).
-    centre = puv.mean(axis=0)
-    ang = np.arctan2(puv[:, 1] - centre[1], puv[:, 0] - centre[0])
-    first = int(np.argmin(ang))
-    puv = np.roll(puv, -first, axis=0)
-    ang = np.roll(ang, -first)
-    lo, hi = puv.min(axis=0) - margin, puv.max(axis=0) + margin
-    box = (uv[:, 0] >= lo[0]) & (uv[:, 0] <= hi[0]) & (uv[:, 1] >= lo[1]) & (uv[:, 1] <= hi[1])
-    idx = np.flatnonzero(box)
-    q = uv[idx]
-    qa = np.arctan2(q[:, 1] - centre[1], q[:, 0] - centre[0])
-    k = len(puv)
-    i = (np.searchsorted(ang, qa, side="right") - 1) % k
-    a, b = puv[i], puv[(i + 1) % k]
-    e = b - a
-    length = np.hypot(e[:, 0], e[:, 1])
-    cross = e[:, 0] * (q[:, 1] - a[:, 1]) - e[:, 1] * (q[:, 0] - a[:, 0])
-    inside = cross >= 0
-    if margin > 0:
-        # Within ``margin`` of a convex polygon implies within ``margin`` of every edge line, so the band
-        # ``-margin <= signed distance < 0`` of the wedge's edge holds all candidates; for those the exact
-        # distance to the nearest edge segment decides.
-        band = np.flatnonzero(~inside & (cross >= -margin * length))
-        a0 = puv[None, :, :]
-        e0 = (np.roll(puv, -1, axis=0) - puv)[None, :, :]
-        ee = np.maximum((e0 * e0).sum(axis=2), 1e-300)
-        for lo_ in range(0, band.size, 4096):
-            sel = band[lo_:lo_ + 4096]
-            rel = q[sel][:, None, :] - a0
-            t = np.clip((rel * e0).sum(axis=2) / ee, 0.0, 1.0)
-            d2 = ((rel - t[..., None] * e0) ** 2).sum(axis=2).min(axis=1)
-            inside[sel] = d2 <= margin * margin
-    out[idx] = inside
+    puv = np.ascontiguousarray(poly @ basis.T)
+    return _in_convex(p, np.ascontiguousarray(basis), puv, float(margin))
+
+
+@numba.njit(parallel=True, cache=True)
+def _in_convex(p, basis, puv, margin):  # pragma: no cover - compiled
+    """Per point: project on the plane basis, then inside every edge's half-plane, or within ``margin`` of the
+    nearest edge segment. O(K) per point with an early exit, in parallel; no (M, K) temporaries."""
+    m = p.shape[0]
+    k = puv.shape[0]
+    lo0 = hi0 = puv[0, 0]
+    lo1 = hi1 = puv[0, 1]
+    for t in range(1, k):
+        lo0 = min(lo0, puv[t, 0])
+        hi0 = max(hi0, puv[t, 0])
+        lo1 = min(lo1, puv[t, 1])
+        hi1 = max(hi1, puv[t, 1])
+    lo0 -= margin
+    lo1 -= margin
+    hi0 += margin
+    hi1 += margin
+    m2 = margin * margin
+    out = np.zeros(m, np.bool_)
+    for i in numba.prange(m):
+        u = p[i, 0] * basis[0, 0] + p[i, 1] * basis[0, 1] + p[i, 2] * basis[0, 2]
+        v = p[i, 0] * basis[1, 0] + p[i, 1] * basis[1, 1] + p[i, 2] * basis[1, 2]
+        if not (u >= lo0 and u <= hi0 and v >= lo1 and v <= hi1):
+            continue
+        inside = True
+        for t in range(k):
+            a0 = puv[t, 0]
+            a1 = puv[t, 1]
+            b = t + 1 if t + 1 < k else 0
+            e0 = puv[b, 0] - a0
+            e1 = puv[b, 1] - a1
+            if e0 * (v - a1) - e1 * (u - a0) < 0.0:
+                inside = False
+                break
+        if inside:
+            out[i] = True
+            continue
+        if margin > 0.0:
+            best = np.inf
+            for t in range(k):
+                a0 = puv[t, 0]
+                a1 = puv[t, 1]
+                b = t + 1 if t + 1 < k else 0
+                e0 = puv[b, 0] - a0
+                e1 = puv[b, 1] - a1
+                r0 = u - a0
+                r1 = v - a1
+                ee = max(e0 * e0 + e1 * e1, 1e-300)
+                f = min(max((r0 * e0 + r1 * e1) / ee, 0.0), 1.0)
+                d0 = r0 - f * e0
+                d1 = r1 - f * e1
+                best = min(best, d0 * d0 + d1 * d1)
+            out[i] = best <= m2
     return out
 
 

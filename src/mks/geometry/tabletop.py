@@ -28,6 +28,7 @@ from mks.errors import InputError
 from mks.frame import Frame
 from mks.geometry._rows import finite_rows
 from mks.geometry.clustering import EuclideanClustering
+from mks.geometry.joining import JoinSettings, join_segments
 from mks.geometry.organized import (ConvexityComparator, EuclideanComparator, OrganizedView, neighbour_pairs,
                                     segment_organized)
 from mks.geometry.planes import PlaneRegion, PlaneSettings, segment_planes, with_normals
@@ -67,6 +68,10 @@ class TabletopSettings:
         (organized frames; off by default).
     min_cluster_size, max_cluster_size : int
         Objects with fewer or more points are dropped.
+    joining : JoinSettings, optional
+        Join the clusters that are pieces of one object (unsupported pieces, gaps in a third object's shadow as
+        seen from the frame's ``T_frame_sensor``) and drop flat leftovers of the support planes
+        (:func:`mks.geometry.joining.join_segments`); None (default) keeps the clusters as they are.
     """
 
     planes: PlaneSettings = PlaneSettings()
@@ -82,6 +87,7 @@ class TabletopSettings:
     concave_threshold: float | None = None
     min_cluster_size: int = 300
     max_cluster_size: int | None = None
+    joining: JoinSettings | None = None
 
     def __post_init__(self):
         if not 0 < self.support_fraction <= 1:
@@ -133,6 +139,7 @@ def segment_tabletop(frame: Frame, settings: TabletopSettings | None = None, *,
     pts = np.asarray(frame.xyz, dtype=np.float64)
     on_support = (plane_labels >= 0) & (plane_labels < n_support)
     cand = finite & ~on_support
+    heights = np.full(frame.n, np.nan)
     if support:
         above = np.zeros(frame.n, dtype=bool)
         idx = np.flatnonzero(cand)
@@ -141,9 +148,15 @@ def segment_tabletop(frame: Frame, settings: TabletopSettings | None = None, *,
             ok = (h > s.min_height) & (h <= s.max_height)
             ok[ok] = p.contains(pts[idx[ok]], margin=s.hull_margin)
             above[idx[ok]] = True
+            heights[idx[ok]] = np.fmin(heights[idx[ok]], h[ok])
         cand = above
     levels = _stack_levels(pts, support, others, s)
     clusters = _cluster(frame, cand, normals, levels, s)
+    if s.joining is not None and support:
+        # What hides a gap may be any observed point: the support planes and the other clusters included.
+        clusters = join_segments(pts, clusters, heights=heights, support_normals=[p.normal for p in support],
+                                 viewpoint=np.asarray(frame.T_frame_sensor)[:3, 3], scene_points=pts[finite],
+                                 scene_owners=clusters[finite], min_size=s.min_cluster_size, settings=s.joining)
     labels = np.full(frame.n, -1, dtype=np.int32)
     labels[on_support] = plane_labels[on_support]
     sel = clusters >= 0

@@ -19,10 +19,14 @@ from pathlib import Path
 import numpy as np
 
 from mks.errors import InputError
-from mks.io._common import check_input_path, check_output_path
+from mks.io._common import check_input_path, check_output_path, check_output_paths, warnings_if_parsed
+from mks.io.atomic import atomic_writer
+from mks.io.limits import DEFAULT_LIMITS, ReadLimits, current_limits, read_limits
+from mks.io.jsonable import to_jsonable
 from mks.io.mesh import read_mesh, sample_mesh
 
-FORMATS = {".pcd": "pcd", ".ply": "ply", ".npz": "npz", ".csv": "csv", ".tsv": "tsv"}
+FORMATS = {".pcd": "pcd", ".ply": "ply", ".npz": "npz", ".csv": "csv", ".tsv": "tsv", ".las": "las", ".laz": "laz",
+           ".xyz": "xyz", ".pts": "pts", ".e57": "e57"}
 # Encodings each writer accepts; the first is the default.
 ENCODINGS = {
     "pcd": ("binary_compressed", "binary", "ascii"),
@@ -30,10 +34,17 @@ ENCODINGS = {
     "npz": ("compressed", "uncompressed"),
     "csv": ("ascii",),
     "tsv": ("ascii",),
+    "las": ("binary",),
+    "laz": ("compressed",),
+    "xyz": ("ascii",),
+    "pts": ("ascii",),
+    "e57": ("binary",),
 }
+READ_ONLY = {"e57"}  # formats mks reads but does not write
 
-__all__ = ["FORMATS", "ENCODINGS", "format_of", "lost_in", "read", "write", "read_mesh", "sample_mesh",
-           "check_input_path", "check_output_path"]
+__all__ = ["FORMATS", "ENCODINGS", "format_of", "lost_in", "read", "write", "read_mesh", "sample_mesh", "to_jsonable",
+           "check_input_path", "check_output_path", "check_output_paths", "atomic_writer", "ReadLimits",
+           "DEFAULT_LIMITS", "current_limits", "read_limits"]
 
 
 def format_of(path: str | os.PathLike, format: str | None = None) -> str:
@@ -52,9 +63,9 @@ def format_of(path: str | os.PathLike, format: str | None = None) -> str:
 def lost_in(frame, format: str) -> list[str]:
     """What of ``frame`` a file of ``format`` cannot hold (empty for NPZ, which holds everything)."""
     lost = []
-    if format in ("pcd", "csv", "tsv") and frame.meta.get("faces") is not None:
+    if format in ("pcd", "csv", "tsv", "las", "laz", "xyz", "pts") and frame.meta.get("faces") is not None:
         lost.append("faces (meta['faces'])")
-    if format in ("pcd", "ply"):
+    if format in ("pcd", "ply", "las", "laz", "xyz", "pts"):
         if frame.dont_care:
             lost.append(f"don't-care marks of field(s) {', '.join(frame.dont_care)}")
         if frame.meta.get("names") is not None:
@@ -64,7 +75,7 @@ def lost_in(frame, format: str) -> list[str]:
     return lost
 
 
-def read(path: str | os.PathLike, *, format: str | None = None):
+def read(path: str | os.PathLike, *, format: str | None = None, limits: ReadLimits | None = None):
     """Read a point cloud or feature table into a :class:`~mks.frame.Frame`, choosing the reader by extension.
 
     Parameters
@@ -73,12 +84,28 @@ def read(path: str | os.PathLike, *, format: str | None = None):
         ``.pcd``, ``.ply``, ``.npz`` (written by :func:`write`), ``.csv`` or ``.tsv``.
     format : str, optional
         Override the extension.
+    limits : ReadLimits, optional
+        The largest sizes the file may declare (default :data:`DEFAULT_LIMITS`, or those of an enclosing
+        :func:`read_limits` block).
 
     Returns
     -------
     Frame
         ``meta["format"]`` and ``meta["encoding"]`` tell how the file was stored.
+
+    Raises
+    ------
+    FormatError
+        For a malformed file, or one that declares more than ``limits`` allow; warnings are shown only when the
+        file parses.
+    InputError
+        If the path is missing, a directory, or not a regular file (a FIFO, a device, a socket).
     """
+    with read_limits(limits), warnings_if_parsed():
+        return _read(path, format)
+
+
+def _read(path, format):
     check_input_path(path)
     fmt = format_of(path, format)
     if fmt == "pcd":
@@ -93,6 +120,18 @@ def read(path: str | os.PathLike, *, format: str | None = None):
         from mks.io.npz import read_npz
 
         return read_npz(path)
+    if fmt in ("las", "laz"):
+        from mks.io.las import read_las
+
+        return read_las(path)
+    if fmt in ("xyz", "pts"):
+        from mks.io.xyz import read_xyz
+
+        return read_xyz(path, pts=fmt == "pts")
+    if fmt == "e57":
+        from mks.io.e57 import read_e57
+
+        return read_e57(path)
     from mks.io.table import read_table
 
     return read_table(path, delimiter="\t" if fmt == "tsv" else ",")
@@ -121,6 +160,8 @@ def write(frame, path: str | os.PathLike, *, encoding: str | None = None, force:
         The path written.
     """
     fmt = format_of(path, format)
+    if fmt in READ_ONLY:
+        raise InputError(f"{path}: mks reads {fmt.upper()} but does not write it; write .las, .laz, .pcd or .ply")
     allowed = ENCODINGS[fmt]
     enc = allowed[0] if encoding is None else encoding
     if enc not in allowed:
@@ -142,6 +183,14 @@ def write(frame, path: str | os.PathLike, *, encoding: str | None = None, force:
         from mks.io.npz import write_npz
 
         write_npz(frame, path, compressed=enc == "compressed", force=force)
+    elif fmt in ("las", "laz"):
+        from mks.io.las import write_las
+
+        write_las(frame, path, force=force)
+    elif fmt in ("xyz", "pts"):
+        from mks.io.xyz import write_xyz
+
+        write_xyz(frame, path, force=force, pts=fmt == "pts")
     else:
         from mks.io.table import write_table
 

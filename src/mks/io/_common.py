@@ -10,7 +10,7 @@ import contextlib
 import json
 import math
 import os
-import tempfile
+import stat
 import warnings
 from collections.abc import Iterator, Mapping
 from pathlib import Path
@@ -18,57 +18,57 @@ from pathlib import Path
 import numpy as np
 
 from mks.errors import FormatError, InputError, SchemaError
+from mks.io.atomic import atomic_writer, check_output_path, check_output_paths  # noqa: F401  (one rule for all)
+from mks.io.limits import current_limits, loads_json
 from mks.schema import STANDARD_FIELDS, FieldSchema
 
 # Comment lines that carry what a format has no place for (frame id, stamp, units, ranges) start with this tag.
 MKS_TAG = "mks"
 
 
+# The input most recently checked: the CLI names it when a read runs out of memory or recursion depth.
+last_input: Path | None = None
+
+
 def check_input_path(path: str | os.PathLike) -> Path:
-    """The path as a :class:`~pathlib.Path`, or an :class:`InputError` if it is missing or a directory."""
+    """The path as a :class:`~pathlib.Path`, or an :class:`InputError` if it is not a readable regular file.
+
+    A missing path, a directory, and anything that is not a regular file once symlinks are followed (a FIFO,
+    which would block the reader forever; a device such as ``/dev/zero``, which never ends; a socket) are
+    refused with one line naming the path, before the file is opened.
+    """
     p = Path(path)
-    if p.is_dir():
+    global last_input
+    last_input = p
+    try:
+        st = os.stat(p)
+    except FileNotFoundError:
+        if p.is_symlink():
+            raise InputError(f"{p}: is a broken symbolic link") from None
+        raise InputError(f"{p}: no such file") from None
+    except OSError as exc:
+        raise InputError(f"{p}: cannot be read: {exc.strerror or exc}") from None
+    if stat.S_ISDIR(st.st_mode):
         raise InputError(f"{p}: is a directory, expected a file")
-    if not p.exists():
-        raise InputError(f"{p}: no such file")
+    if not stat.S_ISREG(st.st_mode):
+        kind = ("a FIFO (named pipe)" if stat.S_ISFIFO(st.st_mode) else "a socket" if stat.S_ISSOCK(st.st_mode)
+                else "a device" if stat.S_ISCHR(st.st_mode) or stat.S_ISBLK(st.st_mode) else "not a regular file")
+        raise InputError(f"{p}: is {kind}, expected a regular file")
     return p
 
 
-def check_output_path(path: str | os.PathLike, *, force: bool = False) -> Path:
-    """Refuse to overwrite an existing file without ``force``, and require the parent folder to exist.
-
-    The path ``-`` (standard output) is returned unchanged.
-    """
-    out = Path(path)
-    if str(path) == "-":
-        return out
-    if out.is_dir():
-        raise InputError(f"{out}: is a directory, expected an output file path")
-    if out.exists() and not force:
-        raise InputError(f"{out}: already exists; pass --force to overwrite it")
-    parent = out.parent if str(out.parent) else Path(".")
-    if not parent.is_dir():
-        raise InputError(f"{out}: output folder {parent} does not exist")
-    return out
-
-
 @contextlib.contextmanager
-def atomic_writer(path: str | os.PathLike, *, force: bool = False) -> Iterator:
-    """Open a binary temporary file beside ``path`` and move it onto ``path`` only when the block succeeds."""
-    out = check_output_path(path, force=force)
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".part", dir=out.parent if str(out.parent) else ".")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            yield fh
-        # mkstemp creates the file 0600; give it the mode a plain open() would (0666 less the umask).
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, out)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
+def warnings_if_parsed() -> Iterator[None]:
+    """Hold back the warnings raised inside the block; show them only if the block succeeds.
+
+    A file that turns out not to parse gets its one error line and nothing else (binary garbage read as a PCD
+    must not first warn about unknown header keywords).
+    """
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        yield
+    for w in caught:
+        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno, source=w.source)
 
 
 def read_bytes(path: Path) -> bytes:
@@ -156,45 +156,83 @@ def frame_comment(frame, *, shape: bool = False, pose: bool = False, dtypes: boo
     return f"{MKS_TAG} {json.dumps(info, separators=(',', ':'))}" if info else ""
 
 
+_COMMENT_DTYPES = frozenset({"bool", "int8", "int16", "int32", "int64", "uint8", "uint16", "uint32", "uint64",
+                             "float16", "float32", "float64"})
+
+
 def parse_frame_comment(text: str, path: Path) -> dict:
     """The settings of an mks comment (the text after the comment marker), or {} if it is not one.
 
-    Malformed entries are ignored with a warning: a comment never makes a file unreadable.
+    A comment that is not JSON is ignored with a warning (it may be someone else's). A JSON mks comment whose
+    entries are invalid (a ``dtypes`` entry that is no numeric type, a ``counts`` entry that is no integer in
+    ``[1, ReadLimits.max_values_per_point]``, a bad shape or pose) raises a :class:`FormatError` naming the
+    file and the entry: its values decide how the file is read, so a guess would give silent garbage.
     """
     text = text.strip()
     if not text.startswith(MKS_TAG + " {"):
         return {}
+    lim = current_limits()
     try:
-        info = json.loads(text[len(MKS_TAG):])
-    except json.JSONDecodeError as exc:
-        warnings.warn(f"{path}: ignoring a malformed mks comment: {exc}", stacklevel=3)
+        info = loads_json(text[len(MKS_TAG):], path, "mks comment")
+    except FormatError as exc:
+        if "nested" in str(exc) or "limit" in str(exc):
+            raise
+        warnings.warn(f"{path}: ignoring a malformed mks comment: {str(exc).split(': ', 2)[-1]}", stacklevel=3)
         return {}
     if not isinstance(info, dict):
         return {}
     out: dict = {}
-    try:
-        if isinstance(info.get("frame_id"), str):
-            out["frame_id"] = info["frame_id"]
-        if "stamp" in info:
+
+    def bad(key: str, msg: str) -> FormatError:
+        return FormatError(path, f"mks comment entry {key!r}: {msg}")
+
+    if "frame_id" in info:
+        if not isinstance(info["frame_id"], str):
+            raise bad("frame_id", f"must be a string, got {info['frame_id']!r:.60}")
+        out["frame_id"] = info["frame_id"]
+    if "stamp" in info:
+        try:
             out["stamp"] = float(info["stamp"])
-        if isinstance(info.get("schema"), Mapping):
-            out["schema"] = _decode_extras(info["schema"])
-        shp = info.get("shape")
-        if shp is not None:
-            if not (isinstance(shp, list) and len(shp) == 2 and all(isinstance(v, int) and v >= 0 for v in shp)):
-                raise ValueError(f"bad shape {shp!r}")
-            out["shape"] = tuple(shp)
-        if "T_frame_sensor" in info:
-            T = np.array([float(v) for v in info["T_frame_sensor"]])
-            if T.shape != (16,):
-                raise ValueError("T_frame_sensor needs 16 numbers")
-            out["T_frame_sensor"] = T.reshape(4, 4)
-        for key in ("dtypes", "counts"):
-            if isinstance(info.get(key), Mapping):
-                out[key] = dict(info[key])
-    except (TypeError, ValueError) as exc:
-        warnings.warn(f"{path}: ignoring a malformed mks comment: {exc}", stacklevel=3)
-        return {}
+        except (TypeError, ValueError):
+            raise bad("stamp", f"must be a number, got {info['stamp']!r:.60}") from None
+        if not math.isfinite(out["stamp"]):
+            raise bad("stamp", f"must be finite, got {info['stamp']!r:.60}")
+    if "schema" in info:
+        if not isinstance(info["schema"], Mapping):
+            raise bad("schema", "must be an object of per-field objects")
+        out["schema"] = _decode_extras(info["schema"])
+    shp = info.get("shape")
+    if shp is not None:
+        if not (isinstance(shp, list) and len(shp) == 2
+                and all(isinstance(v, int) and not isinstance(v, bool) and 0 <= v <= lim.max_points for v in shp)):
+            raise bad("shape", f"must be two non-negative integers [height, width], got {shp!r:.60}")
+        out["shape"] = tuple(shp)
+    if "T_frame_sensor" in info:
+        try:
+            T = np.array([float(v) for v in info["T_frame_sensor"]][:17])
+        except (TypeError, ValueError):
+            raise bad("T_frame_sensor", "must be 16 numbers") from None
+        if T.shape != (16,) or not np.all(np.isfinite(T)):
+            raise bad("T_frame_sensor", "must be 16 finite numbers")
+        out["T_frame_sensor"] = T.reshape(4, 4)
+    if "dtypes" in info:
+        d = info["dtypes"]
+        if not isinstance(d, Mapping):
+            raise bad("dtypes", f"must be an object of field: dtype, got {d!r:.60}")
+        for name, v in d.items():
+            if not isinstance(v, str) or v not in _COMMENT_DTYPES:
+                raise bad("dtypes", f"field {name!r:.40}: {v!r:.40} is not a numeric dtype "
+                          f"({', '.join(sorted(_COMMENT_DTYPES))})")
+        out["dtypes"] = dict(d)
+    if "counts" in info:
+        c = info["counts"]
+        if not isinstance(c, Mapping):
+            raise bad("counts", f"must be an object of field: count, got {c!r:.60}")
+        for name, v in c.items():
+            if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= lim.max_values_per_point:
+                raise bad("counts", f"field {name!r:.40}: {v!r:.40} is not an integer in "
+                          f"[1, {lim.max_values_per_point}] (ReadLimits.max_values_per_point)")
+        out["counts"] = dict(c)
     return out
 
 

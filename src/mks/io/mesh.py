@@ -12,6 +12,7 @@ import numpy as np
 from mks.errors import FormatError, InputError
 from mks.frame import Frame
 from mks.io._common import check_input_path
+from mks.io.limits import current_limits
 
 MESH_EXTENSIONS = (".obj", ".stl", ".ply", ".off", ".glb", ".gltf")
 
@@ -48,9 +49,43 @@ def read_mesh(path: str | os.PathLike, *, process: bool = False):
         raise FormatError(p, f"cannot read mesh: {type(exc).__name__}: {exc}") from None
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
         raise FormatError(p, "holds no triangles (a point cloud? read it with mks.io.read)")
-    if not np.all(np.isfinite(mesh.vertices)):
-        raise FormatError(p, "mesh vertices hold NaN or inf")
+    check_mesh(mesh, p)
     return mesh
+
+
+def check_mesh(mesh, path) -> None:
+    """Validate what a mesh file supplied: vertex and face shapes, face indices, finite values, sizes, and a
+    surface of non-zero area.
+
+    Raises
+    ------
+    FormatError
+        Naming the file and what is wrong (a short ``v`` line gives vertices that are not (N, 3); all vertices at
+        one point give a degenerate mesh).
+    """
+    lim = current_limits()
+    v = np.asarray(mesh.vertices)
+    f = np.asarray(mesh.faces)
+    if v.ndim != 2 or v.shape[1] != 3:
+        raise FormatError(path, f"mesh vertices have shape {v.shape}, expected (N, 3) (a vertex line with fewer "
+                          "than 3 coordinates?)")
+    if f.ndim != 2 or f.shape[1] != 3 or f.dtype.kind not in "iu":
+        raise FormatError(path, f"mesh faces have shape {f.shape} ({f.dtype}), expected (M, 3) integers")
+    if len(v) > lim.max_points or len(f) > lim.max_faces:
+        raise FormatError(path, f"mesh has {len(v)} vertices and {len(f)} faces, more than the limits "
+                          f"(ReadLimits.max_points {lim.max_points}, max_faces {lim.max_faces})")
+    if f.size and (int(f.min()) < 0 or int(f.max()) >= len(v)):
+        raise FormatError(path, f"face vertex index out of range for {len(v)} vertices "
+                          f"(indices {int(f.min())}..{int(f.max())})")
+    if not np.all(np.isfinite(v)):
+        raise FormatError(path, "mesh vertices hold NaN or inf")
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1).sum()
+    if not np.isfinite(area):
+        raise FormatError(path, "mesh coordinates are too large: its surface area overflows float64")
+    if not area > 0:
+        raise FormatError(path, f"degenerate mesh: its {len(f)} faces have no surface area (all vertices on one "
+                          "point or line?)")
 
 
 def sample_mesh(mesh, n_points: int, *, seed: int = 0, dtype=np.float32, frame_id: str = "",

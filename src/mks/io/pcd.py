@@ -30,7 +30,9 @@ import numpy as np
 from mks.errors import FormatError, InputError, SchemaError
 from mks.frame import Frame
 from mks.io._common import (atomic_writer, check_input_path, field_schema_for, format_rows, frame_comment, is_color,
-                            pack_rgba, parse_frame_comment, parse_text_column, read_bytes, unpack_rgba)
+                            pack_rgba, parse_frame_comment, parse_text_column, read_bytes, unpack_rgba,
+                            warnings_if_parsed)
+from mks.io.limits import current_limits
 from mks.transform import from_quaternion
 
 ENCODINGS = ("ascii", "binary", "binary_compressed")
@@ -139,6 +141,10 @@ def parse_header(buf: bytes, path: Path) -> PcdHeader:
     if dup:
         raise FormatError(path, f"field name(s) {dup} appear more than once in FIELDS", line=fline)
     nf = len(fields)
+    lim = current_limits()
+    if nf > lim.max_fields:
+        raise FormatError(path, f"FIELDS names {nf} fields, more than the limit {lim.max_fields} "
+                          "(ReadLimits.max_fields)", line=fline)
 
     def per_field(key: str, values: list, line: int) -> list:
         if len(values) != nf:
@@ -152,6 +158,9 @@ def parse_header(buf: bytes, path: Path) -> PcdHeader:
                            seen["COUNT"][1])
     else:
         counts = [1] * nf
+    if sum(counts) > lim.max_values_per_point:
+        raise FormatError(path, f"COUNT asks for {sum(counts)} values per point, more than the limit "
+                          f"{lim.max_values_per_point} (ReadLimits.max_values_per_point)", line=seen["COUNT"][1])
     for name, t, s in zip(fields, types, sizes):
         if t not in ("I", "U", "F"):
             raise FormatError(path, f"field {name!r} has unknown TYPE {t!r} (expected I, U or F)",
@@ -168,6 +177,10 @@ def parse_header(buf: bytes, path: Path) -> PcdHeader:
 
     width, height = single("WIDTH"), single("HEIGHT")
     points = single("POINTS") if "POINTS" in seen else width * height
+    for key, value in (("WIDTH", width), ("HEIGHT", height), ("POINTS", points)):
+        if value > lim.max_points:
+            raise FormatError(path, f"{key} {value} is more than the limit {lim.max_points} points "
+                              "(ReadLimits.max_points)", line=seen[key][1] if key in seen else None)
     if width * height != points:
         line = seen["POINTS"][1] if "POINTS" in seen else seen["HEIGHT"][1]
         raise FormatError(path, f"WIDTH x HEIGHT = {width} x {height} = {width * height} does not match "
@@ -223,6 +236,9 @@ def _read_compressed(buf: bytes, h: PcdHeader, path: Path) -> dict[str, np.ndarr
     if need == 0:
         data = b""
     else:
+        if usize > current_limits().max_member_bytes:
+            raise FormatError(path, f"binary_compressed block of {usize} bytes is more than the limit "
+                              f"{current_limits().max_member_bytes} (ReadLimits.max_member_bytes)")
         if usize > _LZF_MAX_RATIO * csize + 1024:
             raise FormatError(path, f"corrupt binary_compressed data: {csize} compressed bytes cannot hold {usize}")
         try:
@@ -289,8 +305,12 @@ def _parse_column(col: np.ndarray, t: str, s: int, packed_color: bool) -> np.nda
 
 
 def _read_ascii(buf: bytes, h: PcdHeader, path: Path) -> dict[str, np.ndarray]:
-    lines = buf[h.data_offset:].split(b"\n")
     total = sum(h.counts)
+    lines = buf[h.data_offset:].split(b"\n")
+    # Each value takes at least one character and one separator: check the promise before any table is built
+    # (the exact message costs one pass over the lines that are there).
+    if h.points * total > (len(buf) - h.data_offset + 1) // 2:
+        raise _ascii_error(lines, h, path)
     tokens = buf[h.data_offset:].split()
     nonempty = sum(1 for ln in lines if ln.strip())
     if len(tokens) != h.points * total or nonempty != h.points:
@@ -341,6 +361,11 @@ def read_pcd(path: str | os.PathLike) -> Frame:
     InputError
         If the path is missing or a directory.
     """
+    with warnings_if_parsed():
+        return _read_pcd(path)
+
+
+def _read_pcd(path) -> Frame:
     p = check_input_path(path)
     buf = read_bytes(p)
     h = parse_header(buf, p)
@@ -414,7 +439,10 @@ def _columns(frame: Frame) -> list[_Column]:
         if color and name == "alpha" and has_alpha:
             continue
         if color and name == "rgb":
-            alpha = frame["alpha"] if has_alpha else int(info.get("pad", 255))
+            pad = info.get("pad", 255)
+            if isinstance(pad, bool) or not isinstance(pad, (int, np.integer)) or not 0 <= pad <= 255:
+                raise InputError(f"meta['pcd_rgb']['pad'] must be an integer in [0, 255], got {pad!r:.40}")
+            alpha = frame["alpha"] if has_alpha else int(pad)
             packed = pack_rgba(frame["rgb"], alpha).astype("<u4")
             t = info["type"]
             values = packed.view("<f4") if t == "F" else packed.view("<i4") if t == "I" else packed

@@ -23,7 +23,9 @@ import numpy as np
 from mks.errors import FormatError, InputError, SchemaError
 from mks.frame import Frame
 from mks.io._common import (atomic_writer, check_input_path, component_names, field_schema_for, format_rows,
-                            frame_comment, group_columns, is_color, parse_frame_comment, parse_text_column)
+                            frame_comment, group_columns, is_color, parse_frame_comment, parse_text_column,
+                            warnings_if_parsed)
+from mks.io.limits import current_limits
 
 ENCODINGS = ("binary", "ascii", "binary_little_endian", "binary_big_endian")
 _RENAME_IN = {"nx": "normal_x", "ny": "normal_y", "nz": "normal_z"}
@@ -52,6 +54,7 @@ def _parse_ply(p: Path):
         names = [el.name for el in ply.elements]
         if "vertex" not in names:
             raise FormatError(p, f"PLY file has no vertex element (elements: {names})")
+        _check_declared_sizes(ply, p.stat().st_size - body_start, p)
         fh.seek(0)
         header_lines = fh.read(body_start).count(b"\n")
         if ply.text:
@@ -81,6 +84,29 @@ def _parse_ply(p: Path):
         if key is None:
             dropped.append("face")
     return ply, columns, polys, dropped
+
+
+def _check_declared_sizes(ply, body_bytes: int, p: Path) -> None:
+    """Refuse element counts and property lists that the body's bytes cannot hold, before anything is read."""
+    lim = current_limits()
+    least = 0
+    for el in ply.elements:
+        if el.count < 0:
+            raise FormatError(p, f"element {el.name!r} declares a negative count {el.count}")
+        limit = lim.max_points if el.name == "vertex" else lim.max_faces
+        if el.count > limit:
+            raise FormatError(p, f"element {el.name!r} declares {el.count} rows, more than the limit {limit} "
+                              f"(ReadLimits.{'max_points' if el.name == 'vertex' else 'max_faces'})")
+        if len(el.properties) > lim.max_fields:
+            raise FormatError(p, f"element {el.name!r} has {len(el.properties)} properties, more than the limit "
+                              f"{lim.max_fields} (ReadLimits.max_fields)")
+        if not ply.text:
+            # (An ascii body is split into the lines present, so its counts cost no memory beyond the file's.)
+            least += el.count * sum(np.dtype(pr.len_dtype if _is_list(pr) else pr.val_dtype).itemsize
+                                    for pr in el.properties)
+    if least > body_bytes:
+        raise FormatError(p, f"truncated binary PLY body: the header declares rows of at least {least} bytes, "
+                          f"the file holds {body_bytes}")
 
 
 def _read_ascii_body(ply, body: bytes, header_lines: int, p: Path):
@@ -193,6 +219,8 @@ def _uniform_rows(el, chunk: list[bytes]) -> dict[str, np.ndarray] | None:
         for pr in el.properties:
             dt = np.dtype(pr.val_dtype)
             if _is_list(pr):
+                if at >= m:
+                    return None
                 lengths = parse_text_column(table[:, at], np.dtype(pr.len_dtype))
                 k = int(lengths[0])
                 if (lengths != k).any() or at + 1 + k > m:
@@ -224,6 +252,11 @@ def read_ply(path: str | os.PathLike) -> Frame:
     FormatError
         For a malformed header or body (naming the file, and the line for ascii), or no vertex element.
     """
+    with warnings_if_parsed():
+        return _read_ply(path)
+
+
+def _read_ply(path) -> Frame:
     p = check_input_path(path)
     if p.stat().st_size == 0:
         raise FormatError(p, "file is empty")

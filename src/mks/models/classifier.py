@@ -13,7 +13,6 @@ on an allowlist and never runs code stored in the file (see ``docs/classificatio
 from __future__ import annotations
 
 import os
-import zipfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -149,7 +148,7 @@ class ShapeClassifier(ClassifierMixin, BaseEstimator):
         if len(classes) < 2:
             raise InputError(f"training needs at least two classes, got only {classes.tolist()}")
         if counts.min() < 2:
-            raise InputError(f"class {classes[counts.argmin()]!r} has one training segment; probability "
+            raise InputError(f"class {str(classes[counts.argmin()])!r} has one training segment; probability "
                              "calibration needs at least 2 per class")
         svc = SVC(kernel=self.kernel, C=float(self.C), gamma=self.gamma, class_weight=self.class_weight)
         # Platt scaling fitted on out-of-fold decision values; the SVMs themselves see all training data.
@@ -289,8 +288,9 @@ def load_model(path: str | os.PathLike) -> ShapeClassifier:
     data = p.read_bytes()
     try:
         untrusted = sio.get_untrusted_types(data=data)
-    except (zipfile.BadZipFile, KeyError, ValueError, TypeError) as exc:
-        raise FormatError(p, f"not an mks model file (skops format expected): {exc}") from None
+    except Exception as exc:  # skops audits a crafted schema with whatever error it meets first
+        raise FormatError(p, f"not an mks model file (skops format expected): {type(exc).__name__}: "
+                          f"{str(exc)[:200]}") from None
     extra = sorted(set(untrusted) - _TRUSTED)
     if extra:
         raise FormatError(p, f"model file names types that are not trusted: {extra}; refusing to load it "
@@ -308,7 +308,59 @@ def load_model(path: str | os.PathLike) -> ShapeClassifier:
         check_is_fitted(model)
     except Exception:
         raise FormatError(p, "holds an untrained classifier") from None
+    _check_loaded(model, p)
     return model
+
+
+#: Largest descriptor a model file may ask for, and largest integer descriptor setting (sample counts, bins):
+#: a crafted file must not make every later prediction allocate or loop without bound.
+MAX_DESCRIPTOR_LENGTH = 1_000_000
+MAX_DESCRIPTOR_SETTING = 10_000_000
+
+
+def _check_loaded(model: "ShapeClassifier", p: Path) -> None:
+    """Check the types, ranges and sizes of a loaded model's attributes; a FormatError names the attribute."""
+    from mks.models.descriptors import descriptor_length
+
+    def bad(attr, msg):
+        return FormatError(p, f"model attribute {attr!r} {msg}")
+
+    if not isinstance(model.descriptor, str):
+        raise bad("descriptor", f"must be a string, got {type(model.descriptor).__name__}")
+    params = model.descriptor_params
+    if params is not None:
+        if not isinstance(params, Mapping) or not all(isinstance(k, str) for k in params):
+            raise bad("descriptor_params", "must be a mapping of setting names to values")
+        for k, v in params.items():
+            if not isinstance(v, (bool, int, float, str, np.bool_, np.integer, np.floating)):
+                raise bad("descriptor_params", f"entry {k!r} must be a number, string or boolean")
+            if isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_)) \
+                    and abs(int(v)) > MAX_DESCRIPTOR_SETTING:
+                raise bad("descriptor_params", f"entry {k!r} = {v} is larger than {MAX_DESCRIPTOR_SETTING}")
+    try:
+        model._check_params()
+    except (ConfigError, TypeError, ValueError) as exc:
+        raise bad("descriptor_params", f"or another setting is invalid: {exc}") from None
+    n = model.n_descriptor_features_
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 1 <= n <= MAX_DESCRIPTOR_LENGTH:
+        raise bad("n_descriptor_features_", f"must be an integer in [1, {MAX_DESCRIPTOR_LENGTH}], got {n!r:.40}")
+    if model.descriptor != PRECOMPUTED:
+        want = descriptor_length(model.descriptor, model.descriptor_params)
+        if want > MAX_DESCRIPTOR_LENGTH:
+            raise bad("descriptor_params", f"make descriptor {model.descriptor!r} {want} entries long, more than "
+                      f"{MAX_DESCRIPTOR_LENGTH}")
+        if want != n:
+            raise bad("n_descriptor_features_", f"is {n}, but descriptor {model.descriptor!r} with its "
+                      f"descriptor_params has {want} entries")
+    pipe = model.pipeline_
+    if not isinstance(pipe, Pipeline) or "svm" not in getattr(pipe, "named_steps", {}):
+        raise bad("pipeline_", f"must be a scikit-learn Pipeline with an 'svm' step, got {type(pipe).__name__}")
+    if getattr(pipe, "n_features_in_", n) != n:
+        raise bad("pipeline_", f"expects {pipe.n_features_in_} features, the descriptor has {n}")
+    classes = np.asarray(model.classes_)
+    if classes.ndim != 1 or len(classes) < 2 or classes.dtype.hasobject and not all(
+            isinstance(c, (str, int)) for c in classes.tolist()):
+        raise bad("classes_", "must be a 1-D array of at least two class labels")
 
 
 # ------------------------------------------------------------------------------------ kernel program

@@ -34,6 +34,7 @@ from scipy.spatial.distance import pdist
 from mks.errors import ConfigError, InputError
 from mks.frame import Frame
 from mks.geometry.normals import estimate_normals_array, flat_mask
+from mks.validation import as_points as _as_points
 
 DESCRIPTORS = ("csh", "ppf", "esf")
 DISTANCE_MODES = ("normalized", "absolute")
@@ -293,22 +294,13 @@ class PreparedSegment:
 def as_points(cloud, *, name: str = "segment") -> tuple[np.ndarray, np.ndarray]:
     """The finite locations of a Frame or an (N, 3) array as float64, and a viewpoint for normal orientation.
 
-    The viewpoint of a Frame is its sensor origin, so that it moves with :meth:`Frame.transformed`; that of an
-    array is the origin (the sensor frame of the cloud).
+    NaN policy: rows holding NaN or inf are dropped (``mks.validation.as_points(nan="drop")``). The viewpoint
+    of a Frame is its sensor origin, so that it moves with :meth:`Frame.transformed`; that of an array is the
+    origin (the sensor frame of the cloud).
     """
-    if isinstance(cloud, Frame):
-        if not cloud.has_xyz:
-            raise InputError(f"{name}: frame has no x y z fields")
-        pts, viewpoint = np.asarray(cloud.xyz, dtype=np.float64), np.asarray(cloud.sensor_origin, float)
-    else:
-        try:
-            pts = np.asarray(cloud, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise InputError(f"{name}: expected a Frame or an (N, 3) array of numbers") from None
-        viewpoint = np.zeros(3)
-        if pts.ndim != 2 or pts.shape[1] != 3:
-            raise InputError(f"{name}: points must have shape (N, 3), got {pts.shape}")
-    return pts[np.isfinite(pts).all(axis=1)], viewpoint
+    pts = _as_points(cloud, nan="drop", name=name)
+    viewpoint = np.asarray(cloud.sensor_origin, float) if isinstance(cloud, Frame) else np.zeros(3)
+    return pts, viewpoint
 
 
 def segment_extent(points: np.ndarray) -> float:

@@ -1,10 +1,15 @@
-"""The kernel: a sensor graph loaded from a spec, lazy acquisition, alternates, reconfiguration and an event log.
+"""The kernel: a sensor graph built from a spec, lazy acquisition, alternates, reconfiguration and an event log.
 
 >>> from mks.sensors import Kernel
->>> k = Kernel.load("robot.toml")                      # doctest: +SKIP
->>> frame = k.acquire("cloud")                         # runs only what "cloud" needs  # doctest: +SKIP
->>> k.set_operational("laser", False)                  # the next frame comes from an alternate  # doctest: +SKIP
->>> result = k.run_task("find_drill")                  # doctest: +SKIP
+>>> with Kernel.load("robot.toml") as k:               # builds fresh drivers; closes them on exit  # doctest: +SKIP
+...     frame = k.acquire("cloud")                     # runs only what "cloud" needs
+...     k.set_operational("laser", False)              # the next frame comes from an alternate
+...     result = k.run_task("find_drill")
+
+The kernel owns its runtime: the sensors, their drivers, the frame cache, the caches of built things
+(:class:`~mks.sensors.cache.Cache`: simulated scenes, classifiers, PPF models), the operational states and the
+event log. The :class:`~mks.sensors.spec.Spec` it was loaded from is a frozen declaration it never changes, so
+kernels loaded from one spec are independent.
 
 Time is the kernel's clock ``now`` (seconds); :meth:`Kernel.tick` advances it. A physical sensor of rate r
 delivers frame ``floor(now * r)``; every sensor's latest frame is cached, keyed by the frames it was computed
@@ -24,17 +29,31 @@ from mks.errors import ConfigError, MksError, SchemaError
 from mks.frame import Frame
 from mks.schema import Schema
 from mks.sensors.logical import Alternate, LogicalSensor
-from mks.sensors.physical import PhysicalSensor, make_driver
-from mks.sensors.programs import FULL, Context, Request
-from mks.sensors.spec import FeatureModelSpec, PPFModelSpec, Representation, Spec, TaskSpec, load_spec
+from mks.sensors.cache import Cache
+from mks.sensors.driver import FULL, EndOfStream, Request
+from mks.sensors.physical import PhysicalSensor
+from mks.sensors.program_type import Context
+from mks.sensors.registry import make_driver
+from mks.sensors.registry import build_driver
+from mks.sensors.spec import (
+    FeatureModelSpec,
+    LogicalSpec,
+    PhysicalSpec,
+    PPFModelSpec,
+    Representation,
+    Spec,
+    TaskSpec,
+    load_spec,
+)
 from mks.sensors.vector import conform, describe_mismatch, same_vector
 from mks.transform import check_transform, invert
 
 Sensor = PhysicalSensor | LogicalSensor
 
 #: Event kinds.
-FAILURE, ALTERNATE, PRIMARY, DISABLED, ENABLED, ADDED, REMOVED, REPLACED, PARAMS, POSE = (
-    "failure", "alternate", "primary", "disabled", "enabled", "added", "removed", "replaced", "params", "pose")
+FAILURE, ALTERNATE, PRIMARY, DISABLED, ENABLED, ADDED, REMOVED, REPLACED, PARAMS, POSE, FAILED, RESTORED = (
+    "failure", "alternate", "primary", "disabled", "enabled", "added", "removed", "replaced", "params", "pose",
+    "failed", "restored")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -48,7 +67,8 @@ class Event:
     kind : str
         ``failure`` (a driver or program raised, or no alternate could deliver), ``alternate`` (a logical sensor
         switched to an alternate), ``primary`` (it switched back), ``disabled`` / ``enabled``, ``added`` /
-        ``removed`` / ``replaced``, ``params``, ``pose``.
+        ``removed`` / ``replaced``, ``params``, ``pose``; ``failed`` / ``restored`` when a driver's own liveness
+        (:meth:`~mks.sensors.driver.Driver.health`) reports its source gone or back.
     sensor : str
     message : str
     alternate : int or None
@@ -119,6 +139,8 @@ class Kernel:
         self.now = 0.0
         #: Named frames besides the base and the sensors' own: ``T_base_frame`` (simulators report in "world").
         self.frames: dict[str, np.ndarray] = {"world": np.eye(4)}
+        #: What this kernel built once and shares: simulated scenes, classifiers, PPF models.
+        self.cache = Cache()
         self._sensors: dict[str, Sensor] = {}
         self._vectors: dict[str, Schema | None] = {}
         self._removed: set[str] = set()
@@ -127,6 +149,10 @@ class Kernel:
         self._failed: dict[str, dict[tuple, str]] = {}
         self._serial = itertools.count(1)
         self._trace: dict[str, int] | None = None
+        # Sensors that are non-operational because their driver's health said so (not by set_operational).
+        self._unhealthy: set[str] = set()
+        #: True once :meth:`close` ran.
+        self.closed = False
 
     # ------------------------------------------------------------------------------------------ loading
     @classmethod
@@ -143,14 +169,70 @@ class Kernel:
             spec = load_spec(spec)
         k = cls(base_frame=spec.base_frame, representation=spec.representation,
                 base_dir=spec.base_dir, name=spec.name)
-        k._sensors.update(spec.physical)
-        k._sensors.update(spec.logical)
-        k.models = dict(spec.models)
-        k.tasks = dict(spec.tasks)
-        k.spec = spec
-        k.frames["world"] = invert(spec.robot_pose)
-        k.validate()
+        try:
+            for name, decl in spec.sensors.items():
+                k._sensors[name] = k.build_sensor(decl)
+            k.models = dict(spec.models)
+            k.tasks = dict(spec.tasks)
+            k.spec = spec
+            k.frames["world"] = invert(spec.robot_pose)
+            k.validate()
+        except BaseException:
+            try:
+                k.close()  # release the drivers built before the failure
+            except MksError:
+                pass  # the load error is the one to report
+            raise
         return k
+
+    def build_sensor(self, decl: PhysicalSpec | LogicalSpec) -> Sensor:
+        """A fresh runtime sensor from a declaration: a physical sensor gets a new driver (relative paths resolve
+        against this kernel's ``base_dir``), a logical sensor its own list of alternates."""
+        if isinstance(decl, PhysicalSpec):
+            drv = build_driver(decl.driver_type, decl.settings, base_dir=self.base_dir, where=f"{decl.where} params")
+            return PhysicalSensor(name=decl.name, driver=drv, T_base_sensor=np.array(decl.T_base_sensor),
+                                  rate=decl.rate, operational=decl.operational, output=decl.output,
+                                  params=dict(decl.params), driver_name=decl.driver, frame_id=decl.frame_id,
+                                  where=decl.where)
+        if isinstance(decl, LogicalSpec):
+            alts = [Alternate(a.program, a.settings, dict(a.inputs), a.where) for a in decl.alternates]
+            return LogicalSensor(name=decl.name, alternates=alts, output=decl.output,
+                                 operational=decl.operational, where=decl.where)
+        raise ConfigError(f"expected a PhysicalSpec or LogicalSpec, got {type(decl).__name__}")
+
+    # ------------------------------------------------------------------------------------------ lifetime
+    def close(self) -> None:
+        """Release every driver (files, bags, network sessions) and the caches. Idempotent; a closed kernel
+        delivers nothing.
+
+        Raises
+        ------
+        MksError
+            Naming the sensors whose driver failed to close (every driver is closed first).
+        """
+        if self.closed:
+            return
+        errors = []
+        for s in self._physical():
+            try:
+                s.driver.close()
+            except Exception as exc:  # close every driver even when one fails
+                errors.append(f"{s.name}: {_why(exc)}")
+        self._invalidate()
+        self.cache.clear()
+        self.closed = True
+        if errors:
+            raise MksError("closing drivers failed: " + "; ".join(errors))
+
+    def __enter__(self) -> "Kernel":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        try:
+            self.close()
+        except MksError:
+            if exc_type is None:  # do not hide the error that ended the block
+                raise
 
     # ------------------------------------------------------------------------------------------- graph
     @property
@@ -313,7 +395,29 @@ class Kernel:
         if not dt > 0:
             raise ConfigError(f"tick: dt must be > 0, got {dt}")
         self.now += float(dt)
+        for s in self._physical():
+            self._check_health(s)
         return self.now
+
+    def _check_health(self, s: PhysicalSensor) -> None:
+        """Follow the driver's own liveness: a source that went away makes the sensor non-operational (its
+        consumers switch to alternates); one that came back makes it operational again."""
+        state = s.driver.health()
+        if state is None:
+            return
+        alive, reason = bool(state[0]), str(state[1])
+        if not alive and s.operational:
+            s.operational = False
+            self._unhealthy.add(s.name)
+            self._invalidate()
+            self._log(FAILED, s.name, f"driver {s.driver_name or s.driver.describe()} reports its source gone"
+                      + (f": {reason}" if reason else ""))
+        elif alive and s.name in self._unhealthy:
+            self._unhealthy.discard(s.name)
+            s.operational = True
+            self._invalidate()
+            self._log(RESTORED, s.name, f"driver {s.driver_name or s.driver.describe()} reports its source back"
+                      + (f": {reason}" if reason else ""))
 
     # ----------------------------------------------------------------------------------------- acquire
     def acquire(self, name: str, *, stamp: float | None = None, request: Request | None = None) -> Frame:
@@ -337,6 +441,8 @@ class Kernel:
             the event log).
         """
         self.sensor(name)
+        if self.closed:
+            raise SensorUnavailable(name, "belongs to a closed kernel")
         t = self.now if stamp is None else float(stamp)
         return self._pull(name, t, request or FULL)[0]
 
@@ -344,6 +450,8 @@ class Kernel:
         s = self._sensors.get(name)
         if s is None:
             raise SensorUnavailable(name, "was removed" if name in self._removed else "does not exist")
+        if isinstance(s, PhysicalSensor):
+            self._check_health(s)
         if not s.operational:
             raise SensorUnavailable(name, "is non-operational")
         if isinstance(s, PhysicalSensor):
@@ -362,7 +470,9 @@ class Kernel:
         if known is not None:
             raise SensorUnavailable(s.name, known)
         try:
-            frame, rows = s.read(index, request, pose=self.pose, T_world_base=self.T_world_base)
+            frame, rows = s.read(index, request, pose=self.pose, T_world_base=self.T_world_base, cache=self.cache)
+        except EndOfStream:
+            raise  # a finite source ran out: the caller's loop ends, no sensor failed
         except Exception as exc:  # any driver fault is a sensor failure: consumers fall back to alternates
             self.counts[s.name] += 1
             self._log(FAILURE, s.name, f"driver {s.driver_name or s.driver.describe()} failed: {_why(exc)}",
@@ -400,7 +510,7 @@ class Kernel:
                 reasons.append(known)
                 continue
             ctx = Context(sensor=s.name, base_frame=self.base_frame, pose=self.pose, request=request,
-                          base_dir=self.base_dir)
+                          base_dir=self.base_dir, cache=self.cache)
             try:
                 out = alt.program.run(inputs, alt.settings, ctx)
                 vector = s.output if s.output is not None else self._vectors.get(s.name)
@@ -473,8 +583,13 @@ class Kernel:
         return out
 
     # ------------------------------------------------------------------------------------ reconfiguring
-    def add_sensor(self, sensor: Sensor) -> None:
-        """Add a sensor at run time; the graph is re-validated (and left unchanged if that fails)."""
+    def add_sensor(self, sensor: Sensor | PhysicalSpec | LogicalSpec) -> None:
+        """Add a sensor (or build one from a declaration) at run time; the graph is re-validated (and left
+        unchanged if that fails)."""
+        if sensor.name in self._sensors:
+            raise ConfigError(f"a sensor named {sensor.name!r} exists; use replace_sensor")
+        if isinstance(sensor, (PhysicalSpec, LogicalSpec)):
+            sensor = self.build_sensor(sensor)
         if sensor.name in self._sensors:
             raise ConfigError(f"a sensor named {sensor.name!r} exists; use replace_sensor")
         self._sensors[sensor.name] = sensor
@@ -503,33 +618,43 @@ class Kernel:
         if (users or models) and not force:
             raise ConfigError(f"sensor {name!r} is read by {users + [f'model {m}' for m in models]}; pass "
                               f"force=True to remove it anyway (their alternates that read it become unavailable)")
-        del self._sensors[name]
+        old = self._sensors.pop(name)
         self._cache.pop(name, None)
+        if isinstance(old, PhysicalSensor):
+            old.driver.close()
         if users or models:
             self._removed.add(name)
         self.validate()
         self._invalidate()
         self._log(REMOVED, name, "removed" + (f"; consumers {users} fall back to alternates" if users else ""))
 
-    def replace_sensor(self, name: str, sensor: Sensor) -> None:
-        """Swap in a new definition under the same name, keeping its consumers (re-validated; unchanged on
-        failure)."""
+    def replace_sensor(self, name: str, sensor: Sensor | PhysicalSpec | LogicalSpec) -> None:
+        """Swap in a new definition (or one built from a declaration) under the same name, keeping its
+        consumers (re-validated; unchanged on failure)."""
         old = self.sensor(name)
         if sensor.name != name:
             raise ConfigError(f"replace_sensor: the new sensor is named {sensor.name!r}, expected {name!r}")
+        if isinstance(sensor, (PhysicalSpec, LogicalSpec)):
+            sensor = self.build_sensor(sensor)
         self._sensors[name] = sensor
         try:
             self.validate()
         except MksError:
             self._sensors[name] = old
             self.validate()
+            if isinstance(sensor, PhysicalSensor) and sensor.driver is not getattr(old, "driver", None):
+                sensor.driver.close()
             raise
+        if isinstance(old, PhysicalSensor) and old.driver is not getattr(sensor, "driver", None):
+            old.driver.close()
+        self._unhealthy.discard(name)
         self._invalidate()
         self._log(REPLACED, name, sensor.describe())
 
     def set_operational(self, name: str, operational: bool, *, reason: str = "") -> None:
         """Mark a sensor operational or not; consumers switch to alternates within the next frame."""
         s = self.sensor(name)
+        self._unhealthy.discard(name)  # an explicit decision overrides the driver's last report
         if s.operational == bool(operational):
             return
         s.operational = bool(operational)
@@ -546,7 +671,8 @@ class Kernel:
         if isinstance(s, PhysicalSensor):
             merged = {**s.params, **params}
             drv = make_driver(s.driver_name, merged, base_dir=self.base_dir, where=where)
-            s.driver, s.params = drv, merged
+            old, s.driver, s.params = s.driver, drv, merged
+            old.close()
         else:
             if not 0 <= alternate < len(s.alternates):
                 raise ConfigError(f"{where}: sensor has no alternate {alternate}")

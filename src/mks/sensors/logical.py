@@ -13,8 +13,8 @@ from collections.abc import Mapping, Sequence
 
 from mks.errors import ConfigError
 from mks.schema import Schema
-from mks.sensors import programs as registry
-from mks.sensors.programs import Program
+from mks.sensors import registry
+from mks.sensors.program_type import Program
 
 
 @dataclasses.dataclass(frozen=True)

@@ -1,4 +1,4 @@
-"""The kernel specification: a TOML file, validated with errors that name the file, the table and the key.
+"""The kernel specification: a TOML file parsed into a frozen, declarative tree that builds nothing.
 
 It declares what the MKS paper's section III asks to be specified: the physical and logical sensors, the
 low-level representation ("formatting instructions": the SPG key fields, their scales, m and the threshold), the
@@ -12,48 +12,146 @@ code. Layout::
     [representation]           key, scales, m, threshold, match
     [models.NAME]              kind = "feature": sensor, reference, tolerance, scales
                                kind = "ppf": sensor, file, scale, params
+                               kind = "hough": sensor, shape (line, circle, plane), params
     [tasks.NAME]               models, features, action, iterations, sensor, description
     [tasks.NAME.active]        model, iterations, margin, shrink, min_margin
 
-See ``docs/kernel.md`` for every key.
+Parsing checks every table through :mod:`mks.config` (unknown keys, types) and validates every driver's and
+program's ``params`` into its settings dataclass, so a mistake is reported with the file, the table and the key
+before anything runs. The result, a :class:`Spec`, holds names, driver types, programs, settings and poses: no
+driver, no file handle, no cache. :meth:`mks.sensors.kernel.Kernel.load` builds those, afresh for each kernel,
+so that kernels loaded from one spec are independent. See ``docs/kernel.md`` for every key.
 """
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import math
 import re
+import types
+import typing
 from collections.abc import Mapping
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
-from mks.errors import ConfigError, FormatError, MksError
+from mks.config import build_settings, check_keys, did_you_mean, parse_pose
+from mks.errors import ConfigError
 from mks.io.toml import read_toml
-from mks.sensors.logical import Alternate, LogicalSensor
-from mks.sensors.physical import PhysicalSensor, get_driver, make_driver
+from mks.schema import Schema
+from mks.sensors.driver import DriverType
+from mks.sensors.logical import Alternate
+from mks.sensors.registry import get_driver
 from mks.sensors.vector import parse_output
-from mks.sim.poses import look_at, pose_from_xyz_rpy
-from mks.transform import check_transform, from_quaternion
 
 DONT_CARE = "*"
-MODEL_KINDS = ("feature", "ppf")
+MODEL_KINDS = ("feature", "ppf", "hough")
 ACTIONS = ("report", "count", "locate")
-
-_TOP = {"spec", "physical", "logical", "representation", "models", "tasks"}
-_SPEC_KEYS = {"name", "description", "base_frame", "robot_pose"}
-_PHYSICAL_KEYS = {"driver", "params", "pose", "rate", "operational", "output", "frame_id", "description"}
-_LOGICAL_KEYS = {"inputs", "program", "params", "output", "operational", "description", "alternates"}
-_ALTERNATE_KEYS = {"inputs", "program", "params"}
-_REPRESENTATION_KEYS = {"key", "scales", "m", "threshold", "match"}
 MATCH_METHODS = ("tree", "spg")
-_FEATURE_MODEL_KEYS = {"kind", "sensor", "reference", "tolerance", "scales", "description"}
-_PPF_MODEL_KEYS = {"kind", "sensor", "file", "scale", "params", "description"}
-_TASK_KEYS = {"models", "features", "action", "iterations", "sensor", "description", "active"}
-_ACTIVE_KEYS = {"model", "iterations", "margin", "shrink", "min_margin"}
-_POSE_KEYS = {"translation", "rpy_deg", "quaternion", "matrix", "eye", "target", "up"}
+
+_TOP = ("spec", "physical", "logical", "representation", "models", "tasks")
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_\-]*$")
+
+
+def _frozen_map(d: Mapping) -> Mapping:
+    return types.MappingProxyType(dict(d))
+
+
+def _frozen_array(a: np.ndarray) -> np.ndarray:
+    a = np.array(a, dtype=np.float64)
+    a.setflags(write=False)
+    return a
+
+
+# ------------------------------------------------------------------------------------- the tables as written
+@dataclasses.dataclass(frozen=True)
+class _SpecTable:
+    name: str | None = None
+    description: str = ""
+    base_frame: str = "base"
+    robot_pose: dict | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class _PhysicalTable:
+    driver: str
+    params: dict = dataclasses.field(default_factory=dict)
+    pose: dict | None = None
+    rate: float = 10.0
+    operational: bool = True
+    output: list | None = None
+    frame_id: str = ""
+    description: str = ""
+
+    def __post_init__(self):
+        if not (math.isfinite(self.rate) and self.rate > 0):
+            raise ConfigError(f"key 'rate': must be > 0 frames per second, got {self.rate}")
+
+
+@dataclasses.dataclass(frozen=True)
+class _LogicalTable:
+    program: str
+    inputs: list | dict | str
+    params: dict = dataclasses.field(default_factory=dict)
+    output: list | None = None
+    operational: bool = True
+    description: str = ""
+    alternates: list = dataclasses.field(default_factory=list)
+
+
+@dataclasses.dataclass(frozen=True)
+class _AlternateTable:
+    program: str
+    inputs: list | dict | str
+    params: dict = dataclasses.field(default_factory=dict)
+
+
+@dataclasses.dataclass(frozen=True)
+class _FeatureModelTable:
+    reference: dict
+    kind: str = "feature"
+    sensor: str = ""
+    tolerance: float | None = None
+    scales: dict = dataclasses.field(default_factory=dict)
+    description: str = ""
+
+
+@dataclasses.dataclass(frozen=True)
+class _PPFModelTable:
+    file: str
+    kind: str = "ppf"
+    sensor: str = ""
+    scale: float = 1.0
+    params: dict = dataclasses.field(default_factory=dict)
+    description: str = ""
+
+    def __post_init__(self):
+        if not (math.isfinite(self.scale) and self.scale > 0):
+            raise ConfigError(f"key 'scale': must be > 0, got {self.scale}")
+
+
+@dataclasses.dataclass(frozen=True)
+class _HoughModelTable:
+    shape: str
+    kind: str = "hough"
+    sensor: str = ""
+    params: dict = dataclasses.field(default_factory=dict)
+    description: str = ""
+
+
+@dataclasses.dataclass(frozen=True)
+class _TaskTable:
+    models: list | str = dataclasses.field(default_factory=list)
+    features: list | str = dataclasses.field(default_factory=list)
+    action: typing.Literal["report", "count", "locate"] = "report"
+    iterations: int = 1
+    sensor: str = ""
+    description: str = ""
+    active: dict | None = None
+
+    def __post_init__(self):
+        if self.iterations < 1:
+            raise ConfigError(f"key 'iterations': must be >= 1, got {self.iterations}")
 
 
 # ------------------------------------------------------------------------------------------- the spec tree
@@ -68,7 +166,7 @@ class Representation:
     scales : dict of str to float
         Each key field is divided by its scale before distances are taken.
     m : int or None
-        Neighbours per node; None for no limit (a radius graph).
+        Neighbours per node; None for no limit (a radius graph; ``m = inf`` in TOML).
     threshold : float
         Distance threshold over the scaled key fields; ``inf`` for a pure m-NN graph.
     match : {"tree", "spg"}
@@ -79,9 +177,104 @@ class Representation:
 
     key: tuple[str, ...] = ()
     scales: Mapping[str, float] = dataclasses.field(default_factory=dict)
-    m: int | None = 12
+    m: int | float | None = 12
     threshold: float = math.inf
-    match: str = "tree"
+    match: typing.Literal["tree", "spg"] = "tree"
+
+    def __post_init__(self):
+        m = self.m
+        if isinstance(m, float) and math.isinf(m) and m > 0:
+            object.__setattr__(self, "m", None)
+        elif m is not None and (isinstance(m, bool) or not isinstance(m, int) or m < 1):
+            raise ConfigError(f"key 'm': the number of neighbours must be an integer >= 1 or inf, got {m!r}")
+        if not self.threshold >= 0:
+            raise ConfigError(f"key 'threshold': must be >= 0 (or inf), got {self.threshold}")
+        object.__setattr__(self, "key", tuple(self.key))
+        object.__setattr__(self, "scales", _frozen_map(self.scales))
+
+
+@dataclasses.dataclass(frozen=True)
+class PhysicalSpec:
+    """A declared physical sensor: its driver type and validated settings, pose, rate and output vector.
+
+    Attributes
+    ----------
+    name : str
+    driver : str
+        The registered driver name.
+    driver_type : DriverType
+        What builds the driver (:meth:`mks.sensors.kernel.Kernel.load` calls its factory).
+    settings : dataclass instance
+        The validated ``params`` table.
+    params : mapping
+        ``params`` as written, for listings and :meth:`~mks.sensors.kernel.Kernel.set_params`.
+    T_base_sensor : ndarray, shape (4, 4)
+        Read-only pose on the robot.
+    rate : float
+        Frames per second.
+    operational : bool
+        The initial operational state.
+    output : Schema or None
+        The declared output vector.
+    frame_id : str
+        The sensor's coordinate frame (default: its name).
+    description, where : str
+    """
+
+    name: str
+    driver: str
+    driver_type: DriverType
+    settings: typing.Any
+    params: Mapping = dataclasses.field(default_factory=dict)
+    T_base_sensor: np.ndarray = dataclasses.field(default_factory=lambda: np.eye(4))
+    rate: float = 10.0
+    operational: bool = True
+    output: Schema | None = None
+    frame_id: str = ""
+    description: str = ""
+    where: str = ""
+
+    kind = "physical"
+
+    def __post_init__(self):
+        object.__setattr__(self, "params", _frozen_map(self.params))
+        object.__setattr__(self, "T_base_sensor", _frozen_array(self.T_base_sensor))
+        object.__setattr__(self, "frame_id", self.frame_id or self.name)
+
+
+@dataclasses.dataclass(frozen=True)
+class LogicalSpec:
+    """A declared logical sensor: its primary and alternates (program, settings, bound inputs) and output vector.
+
+    Attributes
+    ----------
+    name : str
+    alternates : tuple of Alternate
+        ``alternates[0]`` is the primary.
+    output : Schema or None
+    operational : bool
+    description, where : str
+    """
+
+    name: str
+    alternates: tuple[Alternate, ...]
+    output: Schema | None = None
+    operational: bool = True
+    description: str = ""
+    where: str = ""
+
+    kind = "logical"
+
+    def __post_init__(self):
+        object.__setattr__(self, "alternates", tuple(
+            dataclasses.replace(a, inputs=_frozen_map(a.inputs)) for a in self.alternates))
+
+    @property
+    def primary(self) -> Alternate:
+        return self.alternates[0]
+
+    def dependencies(self) -> set[str]:
+        return {s for alt in self.alternates for s in alt.sources}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -98,6 +291,10 @@ class FeatureModelSpec:
 
     kind = "feature"
 
+    def __post_init__(self):
+        object.__setattr__(self, "reference", _frozen_map(self.reference))
+        object.__setattr__(self, "scales", _frozen_map(self.scales))
+
     @property
     def defined(self) -> tuple[str, ...]:
         """The fields that carry a value."""
@@ -106,7 +303,15 @@ class FeatureModelSpec:
 
 @dataclasses.dataclass(frozen=True)
 class PPFModelSpec:
-    """A point-pair-feature model, given by a file (a mesh, a cloud or a trained model)."""
+    """A point-pair-feature model, given by a file (a mesh, a cloud or a trained model).
+
+    Attributes
+    ----------
+    params : mapping
+        As written: fields of :class:`mks.models.ppf.ModelSettings` and of :class:`mks.models.ppf.MatchSettings`.
+    model_settings, match_settings : settings dataclasses, or None
+        ``params`` validated (None when the spec was built by hand without them: the defaults apply).
+    """
 
     name: str
     file: Path
@@ -115,12 +320,47 @@ class PPFModelSpec:
     params: Mapping = dataclasses.field(default_factory=dict)
     description: str = ""
     where: str = ""
+    model_settings: typing.Any = None
+    match_settings: typing.Any = None
 
     kind = "ppf"
+
+    def __post_init__(self):
+        object.__setattr__(self, "params", _frozen_map(self.params))
 
     @property
     def defined(self) -> tuple[str, ...]:
         return ("x", "y", "z", "normal_x", "normal_y", "normal_z")
+
+
+@dataclasses.dataclass(frozen=True)
+class HoughModelSpec:
+    """A Hough shape model (the MKS paper's second kind of feature model): lines, circles or planes found by
+    voting in the matched sensor's points (:func:`mks.models.hough.hough_shapes`).
+
+    Attributes
+    ----------
+    shape : {"line", "circle", "plane"}
+    settings : mks.models.hough.HoughSettings
+        ``shape`` and ``params`` validated.
+    """
+
+    name: str
+    shape: str
+    sensor: str = ""
+    params: Mapping = dataclasses.field(default_factory=dict)
+    description: str = ""
+    where: str = ""
+    settings: typing.Any = None
+
+    kind = "hough"
+
+    def __post_init__(self):
+        object.__setattr__(self, "params", _frozen_map(self.params))
+
+    @property
+    def defined(self) -> tuple[str, ...]:
+        return ("x", "y", "z") if self.shape == "plane" else ("x", "y")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -130,7 +370,7 @@ class ActiveSpec:
     Parameters
     ----------
     model : str
-        The model whose matches define the region of interest.
+        The model whose matches define the region of interest (default: the task's first model).
     iterations : int
         Passes in all (the first over the whole field of view).
     margin : float
@@ -141,11 +381,19 @@ class ActiveSpec:
         The margin never goes below this (metres).
     """
 
-    model: str
+    model: str = ""
     iterations: int = 3
     margin: float = 0.2
     shrink: float = 0.5
     min_margin: float = 0.0
+
+    def __post_init__(self):
+        if self.iterations < 2:
+            raise ConfigError(f"key 'iterations': active acquisition needs >= 2 passes, got {self.iterations}")
+        if not 0 < self.shrink < 1:
+            raise ConfigError(f"key 'shrink': must be in (0, 1), got {self.shrink}")
+        if not (self.margin >= 0 and self.min_margin >= 0):
+            raise ConfigError("keys 'margin' and 'min_margin' must be >= 0")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -163,21 +411,31 @@ class TaskSpec:
     where: str = ""
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(frozen=True)
 class Spec:
-    """A validated specification."""
+    """A validated specification: a frozen tree of declarations (see the module docstring)."""
 
     name: str = ""
     description: str = ""
     base_frame: str = "base"
-    physical: dict[str, PhysicalSensor] = dataclasses.field(default_factory=dict)
-    logical: dict[str, LogicalSensor] = dataclasses.field(default_factory=dict)
+    physical: Mapping[str, PhysicalSpec] = dataclasses.field(default_factory=dict)
+    logical: Mapping[str, LogicalSpec] = dataclasses.field(default_factory=dict)
     representation: Representation = dataclasses.field(default_factory=Representation)
-    models: dict[str, FeatureModelSpec | PPFModelSpec] = dataclasses.field(default_factory=dict)
-    tasks: dict[str, TaskSpec] = dataclasses.field(default_factory=dict)
+    models: Mapping[str, FeatureModelSpec | PPFModelSpec] = dataclasses.field(default_factory=dict)
+    tasks: Mapping[str, TaskSpec] = dataclasses.field(default_factory=dict)
     path: Path | None = None
     base_dir: Path = Path(".")
     robot_pose: np.ndarray = dataclasses.field(default_factory=lambda: np.eye(4))
+
+    def __post_init__(self):
+        for name in ("physical", "logical", "models", "tasks"):
+            object.__setattr__(self, name, _frozen_map(getattr(self, name)))
+        object.__setattr__(self, "robot_pose", _frozen_array(self.robot_pose))
+
+    @property
+    def sensors(self) -> Mapping[str, PhysicalSpec | LogicalSpec]:
+        """Every declared sensor, physical first."""
+        return _frozen_map({**self.physical, **self.logical})
 
 
 # ------------------------------------------------------------------------------------------------ loading
@@ -201,142 +459,139 @@ def parse_spec(doc: Mapping, *, path: str | Path | None = None, base_dir: str | 
     path = Path(path) if path is not None else None
     label = str(path) if path is not None else "<spec>"
     base = Path(base_dir) if base_dir is not None else (path.parent if path is not None else Path("."))
-    _check_keys(doc, _TOP, f"{label}: top level", what="table")
-    spec = Spec(path=path, base_dir=base)
-    head = _table(doc.get("spec", {}), f"{label}: [spec]")
-    _check_keys(head, _SPEC_KEYS, f"{label}: [spec]")
-    spec.name = _string(head, "name", f"{label}: [spec]", default=path.stem if path else "")
-    spec.description = _string(head, "description", f"{label}: [spec]", default="")
-    spec.base_frame = _string(head, "base_frame", f"{label}: [spec]", default="base")
-    spec.robot_pose = parse_pose(head.get("robot_pose"), where=f"{label}: [spec] robot_pose")
+    check_keys(doc, _TOP, where=f"{label}: top level", what="table")
+    hw = f"{label}: [spec]"
+    head = build_settings(_SpecTable, _table(doc.get("spec", {}), hw), where=hw, what="key")
+    robot_pose = parse_pose(head.robot_pose, where=f"{hw} robot_pose")
 
     names: dict[str, str] = {}
+    physical: dict[str, PhysicalSpec] = {}
+    logical: dict[str, LogicalSpec] = {}
     for name, table in _table(doc.get("physical", {}), f"{label}: [physical]").items():
         where = f"{label}: [physical.{name}]"
         _check_name(name, where, names, "physical")
-        spec.physical[name] = parse_physical(name, _table(table, where), where=where, base_dir=base)
+        physical[name] = parse_physical(name, _table(table, where), where=where)
     for name, table in _table(doc.get("logical", {}), f"{label}: [logical]").items():
         where = f"{label}: [logical.{name}]"
         _check_name(name, where, names, "logical")
-        spec.logical[name] = parse_logical(name, _table(table, where), where=where)
+        logical[name] = parse_logical(name, _table(table, where), where=where)
     if not names:
         raise ConfigError(f"{label}: the spec declares no sensor; add [physical.NAME] and [logical.NAME] tables")
 
     rep_where = f"{label}: [representation]"
-    spec.representation = parse_representation(_table(doc.get("representation", {}), rep_where), where=rep_where)
+    representation = parse_representation(_table(doc.get("representation", {}), rep_where), where=rep_where)
 
+    models: dict = {}
     for name, table in _table(doc.get("models", {}), f"{label}: [models]").items():
         where = f"{label}: [models.{name}]"
         _check_name(name, where, {}, "model")
-        spec.models[name] = parse_model(name, _table(table, where), where=where, base_dir=base,
-                                        sensors=names)
+        models[name] = parse_model(name, _table(table, where), where=where, base_dir=base, sensors=names)
+    tasks: dict = {}
     for name, table in _table(doc.get("tasks", {}), f"{label}: [tasks]").items():
         where = f"{label}: [tasks.{name}]"
         _check_name(name, where, {}, "task")
-        spec.tasks[name] = parse_task(name, _table(table, where), where=where, models=spec.models,
-                                      sensors=names)
-    return spec
+        tasks[name] = parse_task(name, _table(table, where), where=where, models=models, sensors=names)
+    return Spec(name=head.name if head.name is not None else (path.stem if path else ""),
+                description=head.description, base_frame=head.base_frame, physical=physical, logical=logical,
+                representation=representation, models=models, tasks=tasks, path=path, base_dir=base,
+                robot_pose=robot_pose)
 
 
-def parse_physical(name: str, t: Mapping, *, where: str, base_dir: Path) -> PhysicalSensor:
-    _check_keys(t, _PHYSICAL_KEYS, where)
-    driver = _string(t, "driver", where)
-    params = _table(t.get("params", {}), f"{where} params")
+def parse_physical(name: str, t: Mapping, *, where: str) -> PhysicalSpec:
+    """A ``[physical.NAME]`` table; the driver's ``params`` are validated into its settings (nothing is built)."""
+    tab = build_settings(_PhysicalTable, t, where=where, what="key")
     try:
-        get_driver(driver)
+        dtype = get_driver(tab.driver)
     except ConfigError as exc:
         raise ConfigError(f"{where} driver: {exc}") from None
-    drv = make_driver(driver, params, base_dir=base_dir, where=f"{where} params")
-    pose = parse_pose(t.get("pose"), where=f"{where} pose")
-    rate = _number(t, "rate", where, default=10.0)
-    if not rate > 0:
-        raise ConfigError(f"{where} rate: must be > 0 frames per second, got {rate}")
-    output = parse_output(t["output"], where=f"{where} output") if "output" in t else None
-    return PhysicalSensor(name=name, driver=drv, T_base_sensor=pose, rate=rate,
-                          operational=_bool(t, "operational", where, default=True), output=output,
-                          params=dict(params), driver_name=driver,
-                          frame_id=_string(t, "frame_id", where, default=name), where=where)
+    settings = build_settings(dtype.settings_type, tab.params, where=f"{where} params")
+    output = parse_output(tab.output, where=f"{where} output") if tab.output is not None else None
+    return PhysicalSpec(name=name, driver=tab.driver, driver_type=dtype, settings=settings, params=tab.params,
+                        T_base_sensor=parse_pose(tab.pose, where=f"{where} pose"), rate=tab.rate,
+                        operational=tab.operational, output=output, frame_id=tab.frame_id or name,
+                        description=tab.description, where=where)
 
 
-def parse_logical(name: str, t: Mapping, *, where: str) -> LogicalSensor:
-    _check_keys(t, _LOGICAL_KEYS, where)
-    alts = [parse_alternate(t, where=where, keys=_LOGICAL_KEYS)]
-    raw = t.get("alternates", [])
-    if not isinstance(raw, list):
-        raise ConfigError(f"{where} alternates: expected an array of tables [[logical.{name}.alternates]], "
-                          f"got {type(raw).__name__}")
-    for k, alt in enumerate(raw, 1):
+def parse_logical(name: str, t: Mapping, *, where: str) -> LogicalSpec:
+    """A ``[logical.NAME]`` table with its ``[[logical.NAME.alternates]]``."""
+    if "inputs" not in t and "program" in t:  # name the key a program needs before any other check
+        check_keys(t, [f.name for f in dataclasses.fields(_LogicalTable)], where=where)
+        raise ConfigError(f"{where}: missing key 'inputs' (the sensors the program reads)")
+    tab = build_settings(_LogicalTable, t, where=where, what="key")
+    alts = [_alternate(tab.program, tab.inputs, tab.params, where=where)]
+    for k, alt in enumerate(tab.alternates, 1):
         aw = f"{where} alternates[{k}]"
         if not isinstance(alt, Mapping):
             raise ConfigError(f"{aw}: expected a table with inputs, program and params")
-        alts.append(parse_alternate(alt, where=aw, keys=_ALTERNATE_KEYS))
-    output = parse_output(t["output"], where=f"{where} output") if "output" in t else None
-    return LogicalSensor(name=name, alternates=alts, output=output,
-                         operational=_bool(t, "operational", where, default=True), where=where)
+        if "inputs" not in alt and "program" in alt:
+            check_keys(alt, [f.name for f in dataclasses.fields(_AlternateTable)], where=aw)
+            raise ConfigError(f"{aw}: missing key 'inputs' (the sensors the program reads)")
+        at = build_settings(_AlternateTable, alt, where=aw, what="key")
+        alts.append(_alternate(at.program, at.inputs, at.params, where=aw))
+    output = parse_output(tab.output, where=f"{where} output") if tab.output is not None else None
+    return LogicalSpec(name=name, alternates=tuple(alts), output=output, operational=tab.operational,
+                       description=tab.description, where=where)
 
 
-def parse_alternate(t: Mapping, *, where: str, keys: set[str]) -> Alternate:
-    _check_keys(t, keys, where)
-    prog = _string(t, "program", where)
-    if "inputs" not in t:
-        raise ConfigError(f"{where}: missing key 'inputs' (the sensors the program reads)")
-    inputs = t["inputs"]
-    if isinstance(inputs, str):
-        inputs = [inputs]
-    if not isinstance(inputs, (list, Mapping)):
-        raise ConfigError(f"{where} inputs: expected a list of sensor names or a table role = sensor, got "
-                          f"{inputs!r}")
-    params = _table(t.get("params", {}), f"{where} params")
-    return Alternate.build(prog, inputs, params, where=where)
+def _alternate(program: str, inputs, params: Mapping, *, where: str) -> Alternate:
+    if isinstance(inputs, Mapping):
+        bad = {k: v for k, v in inputs.items() if not isinstance(v, str)}
+        if bad:
+            raise ConfigError(f"{where} inputs: expected role = sensor name, got {bad}")
+    return Alternate.build(program, inputs, params, where=where)
 
 
 def parse_representation(t: Mapping, *, where: str) -> Representation:
-    _check_keys(t, _REPRESENTATION_KEYS, where)
-    key = _strings(t, "key", where, default=())
-    scales = _scales(t.get("scales", {}), f"{where} scales")
-    if key:
-        extra = [k for k in scales if k not in key]
+    """The ``[representation]`` table."""
+    check_keys(t, [f.name for f in dataclasses.fields(Representation)], where=where)
+    t = dict(t)
+    if "scales" in t:
+        t["scales"] = _scales(t["scales"], f"{where} scales")
+    key = t.get("key", ())
+    if isinstance(key, str):
+        t["key"] = key = [key]
+    rep = build_settings(Representation, t, where=where, what="key")
+    if rep.key:
+        extra = [k for k in rep.scales if k not in rep.key]
         if extra:
-            raise ConfigError(f"{where} scales: field(s) {extra} are not SPG key fields {list(key)}")
-    m = t.get("m", 12)
-    if isinstance(m, float) and math.isinf(m) and m > 0:
-        m = None
-    elif isinstance(m, bool) or not isinstance(m, int) or m < 1:
-        raise ConfigError(f"{where} m: the number of neighbours must be an integer >= 1 or inf, got {m!r}")
-    threshold = _number(t, "threshold", where, default=math.inf)
-    if not threshold >= 0:
-        raise ConfigError(f"{where} threshold: must be >= 0 (or inf), got {threshold}")
-    match = _string(t, "match", where, default="tree")
-    if match not in MATCH_METHODS:
-        raise ConfigError(f"{where} match: must be one of {list(MATCH_METHODS)}, got {match!r}")
-    return Representation(key=key, scales=scales, m=m, threshold=threshold, match=match)
+            raise ConfigError(f"{where} scales: field(s) {extra} are not SPG key fields {list(rep.key)}")
+    return rep
 
 
 def parse_model(name: str, t: Mapping, *, where: str, base_dir: Path,
                 sensors: Mapping[str, str]) -> FeatureModelSpec | PPFModelSpec:
-    kind = _string(t, "kind", where, default="feature")
+    """A ``[models.NAME]`` table: a feature model or a PPF model (whose ``params`` are validated)."""
+    kind = t.get("kind", "feature")
     if kind not in MODEL_KINDS:
-        raise ConfigError(f"{where} kind: must be one of {list(MODEL_KINDS)}, got {kind!r}")
-    _check_keys(t, _FEATURE_MODEL_KEYS if kind == "feature" else _PPF_MODEL_KEYS, where)
-    sensor = _string(t, "sensor", where, default="")
-    if sensor and sensor not in sensors:
-        raise ConfigError(f"{where} sensor: unknown sensor {sensor!r}{_suggest(sensor, sensors)}")
-    desc = _string(t, "description", where, default="")
+        raise ConfigError(f"{where}: key 'kind': must be one of {list(MODEL_KINDS)}, got {kind!r}")
+    if kind == "hough":
+        from mks.models.hough import HoughSettings
+
+        tab = build_settings(_HoughModelTable, t, where=where, what="key")
+        _check_sensor(tab.sensor, sensors, where)
+        settings = build_settings(HoughSettings, {**dict(tab.params), "shape": tab.shape}, where=f"{where} params",
+                                  what="key")
+        return HoughModelSpec(name, tab.shape, sensor=tab.sensor, params=tab.params, description=tab.description,
+                              where=where, settings=settings)
     if kind == "ppf":
-        file = base_dir / _string(t, "file", where)
+        tab = build_settings(_PPFModelTable, t, where=where, what="key")
+        _check_sensor(tab.sensor, sensors, where)
+        from mks.paths import resolve_inside
+
+        file = resolve_inside(tab.file, base=base_dir, key="file", where=where)
         if not file.is_file():
             raise ConfigError(f"{where} file: model file {file} does not exist")
-        scale = _number(t, "scale", where, default=1.0)
-        if not scale > 0:
-            raise ConfigError(f"{where} scale: must be > 0, got {scale}")
-        return PPFModelSpec(name, file, sensor=sensor, scale=scale,
-                            params=_table(t.get("params", {}), f"{where} params"), description=desc, where=where)
-    ref = t.get("reference")
-    if not isinstance(ref, Mapping) or not ref:
+        model_settings, match_settings = ppf_settings(tab.params, where=f"{where} params")
+        return PPFModelSpec(name, file, sensor=tab.sensor, scale=tab.scale, params=tab.params,
+                            description=tab.description, where=where, model_settings=model_settings,
+                            match_settings=match_settings)
+    if "reference" in t and (not isinstance(t["reference"], Mapping) or not t["reference"]):
         raise ConfigError(f"{where} reference: a feature model needs a reference table, e.g. "
                           "reference = { x = \"*\", radius = 2 }")
+    tab = build_settings(_FeatureModelTable, t, where=where, what="key")
+    _check_sensor(tab.sensor, sensors, where)
     values: dict[str, float | None] = {}
-    for field, v in ref.items():
+    for field, v in tab.reference.items():
         if v == DONT_CARE:
             values[field] = None
         elif isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
@@ -345,114 +600,63 @@ def parse_model(name: str, t: Mapping, *, where: str, base_dir: Path,
             values[field] = float(v)
     if all(v is None for v in values.values()):
         raise ConfigError(f"{where} reference: every field is \"*\"; a model needs at least one value")
-    tol = t.get("tolerance")
-    if tol is not None and (isinstance(tol, bool) or not isinstance(tol, (int, float)) or not tol >= 0):
-        raise ConfigError(f"{where} tolerance: must be a number >= 0, got {tol!r}")
-    scales = _scales(t.get("scales", {}), f"{where} scales")
+    if tab.tolerance is not None and not tab.tolerance >= 0:
+        raise ConfigError(f"{where} tolerance: must be a number >= 0, got {tab.tolerance!r}")
+    scales = _scales(tab.scales, f"{where} scales")
     extra = [k for k in scales if k not in values]
     if extra:
         raise ConfigError(f"{where} scales: field(s) {extra} are not in the reference vector")
-    return FeatureModelSpec(name, values, sensor=sensor, tolerance=None if tol is None else float(tol),
-                            scales=scales, description=desc, where=where)
+    return FeatureModelSpec(name, values, sensor=tab.sensor, tolerance=tab.tolerance, scales=scales,
+                            description=tab.description, where=where)
+
+
+def ppf_settings(params: Mapping, *, where: str):
+    """Split a PPF model's ``params`` into :class:`~mks.models.ppf.ModelSettings` and
+    :class:`~mks.models.ppf.MatchSettings`; an unknown key is refused with a hint over both."""
+    from mks.models.ppf.detector import MatchSettings
+    from mks.models.ppf.model import ModelSettings
+
+    model_keys = [f.name for f in dataclasses.fields(ModelSettings)]
+    match_keys = [f.name for f in dataclasses.fields(MatchSettings)]
+    check_keys(params, model_keys + match_keys, where=where, what="parameter")
+    model = build_settings(ModelSettings, {k: v for k, v in params.items() if k in model_keys}, where=where)
+    match = build_settings(MatchSettings, {k: v for k, v in params.items() if k in match_keys}, where=where)
+    return model, match
 
 
 def parse_task(name: str, t: Mapping, *, where: str, models: Mapping, sensors: Mapping[str, str]) -> TaskSpec:
-    _check_keys(t, _TASK_KEYS, where)
-    mnames = _strings(t, "models", where, default=())
+    """A ``[tasks.NAME]`` table with its optional ``[tasks.NAME.active]``."""
+    tab = build_settings(_TaskTable, t, where=where, what="key")
+    mnames = _names(tab.models, f"{where} models")
     for m in mnames:
         if m not in models:
             raise ConfigError(f"{where} models: unknown model {m!r}{_suggest(m, models)}")
-    features = _strings(t, "features", where, default=())
+    features = _names(tab.features, f"{where} features")
     if not mnames and not features:
         raise ConfigError(f"{where}: a task needs 'models' or 'features'")
-    action = _string(t, "action", where, default="report")
-    if action not in ACTIONS:
-        raise ConfigError(f"{where} action: must be one of {list(ACTIONS)}, got {action!r}")
-    iterations = _integer(t, "iterations", where, default=1)
-    if iterations < 1:
-        raise ConfigError(f"{where} iterations: must be >= 1, got {iterations}")
-    sensor = _string(t, "sensor", where, default="")
-    if sensor and sensor not in sensors:
-        raise ConfigError(f"{where} sensor: unknown sensor {sensor!r}{_suggest(sensor, sensors)}")
+    _check_sensor(tab.sensor, sensors, where)
+    iterations = tab.iterations
     active = None
-    if "active" in t:
+    if tab.active is not None:
         aw = f"{where.rstrip(']')}.active]"
-        a = _table(t["active"], aw)
-        _check_keys(a, _ACTIVE_KEYS, aw)
-        model = _string(a, "model", aw, default=mnames[0] if mnames else "")
+        active = build_settings(ActiveSpec, tab.active, where=aw, what="key")
+        model = active.model or (mnames[0] if mnames else "")
         if model not in mnames:
             raise ConfigError(f"{aw} model: must be one of the task's models {list(mnames)}, got {model!r}")
-        active = ActiveSpec(model=model, iterations=_integer(a, "iterations", aw, default=3),
-                            margin=_number(a, "margin", aw, default=0.2), shrink=_number(a, "shrink", aw, default=0.5),
-                            min_margin=_number(a, "min_margin", aw, default=0.0))
-        if active.iterations < 2:
-            raise ConfigError(f"{aw} iterations: active acquisition needs >= 2 passes, got {active.iterations}")
-        if not 0 < active.shrink < 1:
-            raise ConfigError(f"{aw} shrink: must be in (0, 1), got {active.shrink}")
-        if not (active.margin >= 0 and active.min_margin >= 0):
-            raise ConfigError(f"{aw}: margin and min_margin must be >= 0")
+        active = dataclasses.replace(active, model=model)
         iterations = max(iterations, active.iterations)
-    return TaskSpec(name, models=mnames, features=features, action=action, iterations=iterations, sensor=sensor,
-                    active=active, description=_string(t, "description", where, default=""), where=where)
-
-
-# -------------------------------------------------------------------------------------------------- poses
-def parse_pose(t, *, where: str) -> np.ndarray:
-    """A pose table: ``{translation, rpy_deg}`` (roll, pitch, yaw about fixed x, y, z, REP 103),
-    ``{translation, quaternion = [x, y, z, w]}``, ``{matrix = 4x4 rows}`` or ``{eye, target, up}`` (a camera
-    optical frame looking at a point). Absent: the identity."""
-    if t is None:
-        return np.eye(4)
-    if not isinstance(t, Mapping):
-        raise ConfigError(f"{where}: expected a table such as {{ translation = [x, y, z], rpy_deg = [r, p, y] }}")
-    _check_keys(t, _POSE_KEYS, where)
-    try:
-        if "matrix" in t:
-            if len(t) != 1:
-                raise ConfigError(f"{where}: 'matrix' excludes the other keys")
-            return check_transform(np.asarray(t["matrix"], dtype=np.float64), where)
-        if "eye" in t:
-            if set(t) - {"eye", "target", "up"} or "target" not in t:
-                raise ConfigError(f"{where}: 'eye' needs 'target' (and optionally 'up') and nothing else")
-            return look_at(_vec(t, "eye", where), _vec(t, "target", where),
-                           _vec(t, "up", where) if "up" in t else (0, 0, 1))
-        trans = _vec(t, "translation", where) if "translation" in t else np.zeros(3)
-        if "rpy_deg" in t and "quaternion" in t:
-            raise ConfigError(f"{where}: give 'rpy_deg' or 'quaternion', not both")
-        if "quaternion" in t:
-            q = np.asarray(t["quaternion"], dtype=np.float64)
-            if q.shape != (4,) or not abs(np.linalg.norm(q) - 1) < 1e-6:
-                raise ConfigError(f"{where} quaternion: expected a unit quaternion [x, y, z, w], got {t['quaternion']}")
-            return from_quaternion(q, trans)
-        rpy = _vec(t, "rpy_deg", where) if "rpy_deg" in t else np.zeros(3)
-        return pose_from_xyz_rpy(trans, rpy)
-    except ConfigError:
-        raise
-    except (MksError, ValueError, TypeError) as exc:
-        raise ConfigError(f"{where}: {exc}") from None
-
-
-def _vec(t: Mapping, key: str, where: str) -> np.ndarray:
-    v = t[key]
-    if not isinstance(v, list) or len(v) != 3 or not all(
-            isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v):
-        raise ConfigError(f"{where} {key}: expected 3 finite numbers, got {v!r}")
-    return np.asarray(v, dtype=np.float64)
+    return TaskSpec(name, models=mnames, features=features, action=tab.action, iterations=iterations,
+                    sensor=tab.sensor, active=active, description=tab.description, where=where)
 
 
 # ------------------------------------------------------------------------------------------------ helpers
 def _suggest(name: str, options) -> str:
-    hint = difflib.get_close_matches(name, list(options), n=1)
-    return f" (did you mean {hint[0]!r}?)" if hint else f"; known: {sorted(options)}"
+    return did_you_mean(name, options) or f"; known: {sorted(options)}"
 
 
-def _check_keys(t: Mapping, allowed: set[str], where: str, *, what: str = "key") -> None:
-    for key in t:
-        if key not in allowed:
-            hint = difflib.get_close_matches(key, sorted(allowed), n=1)
-            raise ConfigError(f"{where}: unknown {what} {key!r}"
-                              + (f" (did you mean {hint[0]!r}?)" if hint else "")
-                              + f"; allowed: {sorted(allowed)}")
+def _check_sensor(sensor: str, sensors: Mapping[str, str], where: str) -> None:
+    if sensor and sensor not in sensors:
+        raise ConfigError(f"{where} sensor: unknown sensor {sensor!r}{_suggest(sensor, sensors)}")
 
 
 def _check_name(name: str, where: str, seen: dict[str, str], kind: str) -> None:
@@ -470,54 +674,14 @@ def _table(v, where: str) -> Mapping:
     return v
 
 
-_MISSING = object()
-
-
-def _get(t: Mapping, key: str, where: str, default):
-    if key in t:
-        return t[key]
-    if default is _MISSING:
-        raise ConfigError(f"{where}: missing key {key!r}")
-    return default
-
-
-def _string(t: Mapping, key: str, where: str, *, default=_MISSING) -> str:
-    v = _get(t, key, where, default)
-    if not isinstance(v, str):
-        raise ConfigError(f"{where} {key}: expected a string, got {v!r}")
-    return v
-
-
-def _strings(t: Mapping, key: str, where: str, *, default=_MISSING) -> tuple[str, ...]:
-    v = _get(t, key, where, default)
+def _names(v, where: str) -> tuple[str, ...]:
     if isinstance(v, str):
         v = [v]
-    if not isinstance(v, (list, tuple)) or not all(isinstance(x, str) and x for x in v):
-        raise ConfigError(f"{where} {key}: expected a list of names, got {v!r}")
+    if not all(isinstance(x, str) and x for x in v):
+        raise ConfigError(f"{where}: expected a list of names, got {v!r}")
     if len(set(v)) != len(v):
-        raise ConfigError(f"{where} {key}: a name is listed twice in {list(v)}")
+        raise ConfigError(f"{where}: a name is listed twice in {list(v)}")
     return tuple(v)
-
-
-def _number(t: Mapping, key: str, where: str, *, default=_MISSING) -> float:
-    v = _get(t, key, where, default)
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or math.isnan(v):
-        raise ConfigError(f"{where} {key}: expected a number, got {v!r}")
-    return float(v)
-
-
-def _integer(t: Mapping, key: str, where: str, *, default=_MISSING) -> int:
-    v = _get(t, key, where, default)
-    if isinstance(v, bool) or not isinstance(v, int):
-        raise ConfigError(f"{where} {key}: expected an integer, got {v!r}")
-    return v
-
-
-def _bool(t: Mapping, key: str, where: str, *, default=_MISSING) -> bool:
-    v = _get(t, key, where, default)
-    if not isinstance(v, bool):
-        raise ConfigError(f"{where} {key}: expected true or false, got {v!r}")
-    return v
 
 
 def _scales(t, where: str) -> dict[str, float]:
@@ -546,6 +710,6 @@ def example_path(name: str) -> Path:
 
 
 __all__ = [
-    "ActiveSpec", "FeatureModelSpec", "PPFModelSpec", "Representation", "Spec", "TaskSpec",
-    "example_path", "examples", "load_spec", "parse_pose", "parse_spec",
+    "ActiveSpec", "FeatureModelSpec", "HoughModelSpec", "LogicalSpec", "PPFModelSpec", "PhysicalSpec", "Representation", "Spec",
+    "TaskSpec", "example_path", "examples", "load_spec", "parse_pose", "parse_spec", "ppf_settings",
 ]

@@ -16,14 +16,15 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Mapping
+from pathlib import Path
 
 import numpy as np
 
 from mks.errors import ConfigError, InputError
 from mks.frame import Frame
 from mks.sensors.logical import LogicalSensor
-from mks.sensors.programs import FULL, Request
-from mks.sensors.spec import FeatureModelSpec, PPFModelSpec, TaskSpec
+from mks.sensors.driver import FULL, Request
+from mks.sensors.spec import FeatureModelSpec, HoughModelSpec, PPFModelSpec, TaskSpec
 from mks.transform import transform_points
 
 
@@ -153,7 +154,7 @@ def run_task(kernel, name: str | None = None, *, iterations: int | None = None) 
     """
     if name is None:
         if len(kernel.tasks) != 1:
-            raise ConfigError(f"the spec has tasks {sorted(kernel.tasks)}; name one")
+            raise ConfigError(f"the spec has tasks {', '.join(sorted(kernel.tasks))}; name one: pass name=TASK")
         name = next(iter(kernel.tasks))
     if name not in kernel.tasks:
         raise ConfigError(f"unknown task {name!r}; tasks are {sorted(kernel.tasks)}")
@@ -203,7 +204,23 @@ def match_model(kernel, spec, frame: Frame) -> list[dict]:
     """The items of ``frame`` that match a model, best first for PPF, in row order for feature models."""
     if isinstance(spec, PPFModelSpec):
         return _match_ppf(kernel, spec, frame)
+    if isinstance(spec, HoughModelSpec):
+        return _match_hough(kernel, spec, frame)
     return _match_feature(kernel, spec, frame)
+
+
+def _match_hough(kernel, spec: HoughModelSpec, frame: Frame) -> list[dict]:
+    """The shapes Hough voting finds in the frame's points (base frame), most inliers first."""
+    from mks.models.hough import HoughSettings, hough_shapes
+
+    missing = [f for f in spec.defined if f not in frame]
+    if missing:
+        raise InputError(f"model {spec.name!r}: the frame of its sensor lacks field(s) {missing}")
+    pts = np.column_stack([np.asarray(frame[f], dtype=np.float64) for f in ("x", "y", "z") if f in frame])
+    if pts.shape[1] == 3:
+        pts = transform_points(kernel.pose(frame.frame_id), pts)
+    settings = spec.settings if spec.settings is not None else HoughSettings(shape=spec.shape, **spec.params)
+    return [h.to_dict() for h in hough_shapes(pts, settings)]
 
 
 def _match_feature(kernel, spec: FeatureModelSpec, frame: Frame) -> list[dict]:
@@ -224,19 +241,24 @@ def _match_feature(kernel, spec: FeatureModelSpec, frame: Frame) -> list[dict]:
     return [_item(frame, int(r), float(d)) for r, d in zip(result.rows[0], result.dissimilarity[0])]
 
 
-_PPF_CACHE: dict[tuple, object] = {}
+def ppf_detector(spec: PPFModelSpec, cache=None):
+    """The fitted PPF detector of a model declaration, from the kernel's ``cache`` when it holds one.
 
+    The cache key holds everything that changes the detector: the file (path and modification time), the scale
+    and every model and match setting, so a changed parameter fits anew instead of returning a stale model.
+    """
+    from mks.sensors.spec import ppf_settings
 
-def _match_ppf(kernel, spec: PPFModelSpec, frame: Frame) -> list[dict]:
-    from mks.models.ppf import MatchSettings, PPFDetector, PPFModel
+    model_settings, match_settings = spec.model_settings, spec.match_settings
+    if model_settings is None or match_settings is None:
+        model_settings, match_settings = ppf_settings(spec.params, where=spec.where or f"model {spec.name!r}")
+    key = (str(Path(spec.file).resolve()), Path(spec.file).stat().st_mtime_ns, float(spec.scale),
+           model_settings, match_settings)
 
-    key = (str(spec.file), spec.file.stat().st_mtime_ns, spec.scale)
-    det = _PPF_CACHE.get(key)
-    if det is None:
-        params = dict(spec.params)
-        det = PPFDetector(match_settings=MatchSettings(**{k: v for k, v in params.items()
-                                                          if k in {f.name for f in
-                                                                   dataclasses.fields(MatchSettings)}}))
+    def fit():
+        from mks.models.ppf import PPFDetector, PPFModel
+
+        det = PPFDetector(model_settings=model_settings, match_settings=match_settings)
         try:
             model = PPFModel.load(spec.file)
         except Exception:  # not a trained model file: a mesh or a cloud
@@ -246,9 +268,13 @@ def _match_ppf(kernel, spec: PPFModelSpec, frame: Frame) -> list[dict]:
                 model = mks.io.read_mesh(spec.file)
             except Exception:
                 model = mks.io.read(spec.file)
-        det.fit(model, scale=spec.scale)
-        _PPF_CACHE.clear()
-        _PPF_CACHE[key] = det
+        return det.fit(model, scale=spec.scale)
+
+    return fit() if cache is None else cache.get("ppf_model", key, fit)
+
+
+def _match_ppf(kernel, spec: PPFModelSpec, frame: Frame) -> list[dict]:
+    det = ppf_detector(spec, kernel.cache)
     T_base_frame = kernel.pose(frame.frame_id)
     res = det.detect(frame)
     return [{"T_base_model": T_base_frame @ d.T_scene_model, "score": d.score,
@@ -273,6 +299,9 @@ def _answer(kernel, frame: Frame, items: list[dict], spec) -> dict:
     whose centroid and box are the located answer.
     """
     out: dict = {"count": len(items)}
+    if isinstance(spec, HoughModelSpec):
+        out["shapes"] = items
+        return out
     if isinstance(spec, PPFModelSpec):
         if items:
             out["position"] = np.asarray(items[0]["T_base_model"])[:3, 3].tolist()

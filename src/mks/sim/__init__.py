@@ -8,27 +8,39 @@ Typical use::
     T = look_at(scene.view["eye"], scene.view["target"])
     frame = RGBDCamera().capture(scene, T, seed=0)   # organized 640x480, x y z rgb object class
 
-See ``docs/simulation.md``.
+The names load on first use (PEP 562), so that importing a light module of the package (``mks.sim.scene2d``,
+``mks.sim.poses``) does not import trimesh and the ray casters. See ``docs/simulation.md``.
 """
-from mks.sim.camera import Camera
-from mks.sim.laser import SpinningLaser
-from mks.sim.objects import library_class, library_mesh, library_names
-from mks.sim.pinhole import PinholeIntrinsics
-from mks.sim.poses import T_BODY_OPTICAL, look_at, optical_from_body, pose_from_xyz_rpy
-from mks.sim.raycast import RayCaster, RayHits
-from mks.sim.rgbd import RGBDCamera
-from mks.sim.scene import (STANDARD_CLASSES, Scene, SceneHits, SceneObject, example_path, list_examples,
-                           load_scene, parse_scene)
-from mks.sim.stereo import StereoCamera
-from mks.sim.tactile import TactilePad, touch_pose
-from mks.sim.views import render_views
+from __future__ import annotations
 
-SENSORS = {"rgbd": RGBDCamera, "stereo": StereoCamera, "laser": SpinningLaser, "camera": Camera,
-           "tactile": TactilePad}
+import importlib
 
-__all__ = [
-    "Camera", "PinholeIntrinsics", "RGBDCamera", "RayCaster", "RayHits", "SENSORS", "STANDARD_CLASSES", "Scene",
-    "SceneHits", "SceneObject", "SpinningLaser", "StereoCamera", "T_BODY_OPTICAL", "TactilePad", "example_path",
-    "library_class", "library_mesh", "library_names", "list_examples", "load_scene", "look_at",
-    "optical_from_body", "parse_scene", "pose_from_xyz_rpy", "render_views", "touch_pose",
-]
+# name -> module that defines it
+_NAMES = {
+    "Camera": "camera", "SpinningLaser": "laser", "library_class": "objects", "library_mesh": "objects",
+    "library_names": "objects", "PinholeIntrinsics": "pinhole", "T_BODY_OPTICAL": "poses", "look_at": "poses",
+    "optical_from_body": "poses", "pose_from_xyz_rpy": "poses", "RayCaster": "raycast", "RayHits": "raycast",
+    "RGBDCamera": "rgbd", "STANDARD_CLASSES": "scene", "Scene": "scene", "SceneHits": "scene",
+    "SceneObject": "scene", "example_path": "scene", "list_examples": "scene", "load_scene": "scene",
+    "parse_scene": "scene", "StereoCamera": "stereo", "TactilePad": "tactile", "touch_pose": "tactile",
+    "render_views": "views",
+}
+
+__all__ = sorted([*_NAMES, "SENSORS"])
+
+
+def __getattr__(name: str):
+    if name == "SENSORS":
+        value = {"rgbd": __getattr__("RGBDCamera"), "stereo": __getattr__("StereoCamera"),
+                 "laser": __getattr__("SpinningLaser"), "camera": __getattr__("Camera"),
+                 "tactile": __getattr__("TactilePad")}
+    elif name in _NAMES:
+        value = getattr(importlib.import_module(f"mks.sim.{_NAMES[name]}"), name)
+    else:
+        raise AttributeError(f"module 'mks.sim' has no attribute {name!r}")
+    globals()[name] = value  # later look-ups skip this function
+    return value
+
+
+def __dir__() -> list[str]:
+    return __all__

@@ -38,6 +38,11 @@ class PinholeIntrinsics:
             v = getattr(self, key)
             if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 1:
                 raise ConfigError(f"intrinsics: {key} must be a positive integer, got {v!r}")
+        from mks.io.limits import current_limits
+
+        if int(self.width) * int(self.height) > current_limits().max_image_pixels:
+            raise ConfigError(f"intrinsics: {self.width} x {self.height} pixels is larger than the limit "
+                              f"{current_limits().max_image_pixels} (ReadLimits.max_image_pixels)")
         for key in ("fx", "fy"):
             v = getattr(self, key)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):

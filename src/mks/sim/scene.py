@@ -17,7 +17,7 @@ A scene file (see ``docs/simulation.md`` and the bundled examples in ``mks/sim/d
     [[object]]
     name = "table"
     library = "table"             # or primitive = "box" (+ size) or mesh = "file.ply" (+ scale)
-    pose = { xyz = [0, 0, 0], rpy_deg = [0, 0, 0] }
+    pose = { translation = [0, 0, 0], rpy_deg = [0, 0, 0] }
 
     [[object]]
     name = "drill"
@@ -26,7 +26,9 @@ A scene file (see ``docs/simulation.md`` and the bundled examples in ``mks/sim/d
 
 Each object is exactly one of ``primitive`` (plane, box, cylinder, sphere, cone, torus, capsule), ``library`` (a
 procedural object of :mod:`mks.sim.objects`, with ``params``) or ``mesh`` (a file, relative to the scene file, with
-``scale``). It has either a ``pose`` or a ``place``, or neither (the identity pose).
+``scale``). It has either a ``pose`` or a ``place``, or neither (the identity pose). Poses are written as in kernel
+specs (:func:`mks.config.parse_pose`): ``translation`` with ``rpy_deg`` or ``quaternion_xyzw``, ``eye`` with
+``target``, or ``matrix``; an unknown key is refused with a "did you mean" hint.
 
 Object ids are the objects' order in the scene (0, 1, ...); -1 means "no object" in the per-point fields.
 """
@@ -36,7 +38,6 @@ import dataclasses
 import inspect
 import math
 import os
-import re
 from collections.abc import Mapping, Sequence
 from importlib import resources
 from pathlib import Path
@@ -44,15 +45,15 @@ from pathlib import Path
 import numpy as np
 import trimesh
 from scipy.spatial import ConvexHull
-from scipy.spatial.transform import Rotation
 
-from mks.errors import ConfigError, FormatError, InputError, MksError
+from mks.config import check_keys, floats, parse_pose
+from mks.errors import ConfigError, InputError, MksError
 from mks.io.toml import read_toml
 from mks.sim import objects as library
 from mks.sim.primitives import (DEFAULT_COLOR, PRIMITIVES, _distance_to_polyline, _point_in_polygon, face_rgb, paint,
                                 primitive_mesh)
 from mks.sim.raycast import RayCaster
-from mks.transform import check_transform, transform_points
+from mks.transform import check_transform, rotation_from_quaternion, rotation_from_rpy_deg, transform_points
 
 # Class names with fixed ids, so that the same class has the same id in every bundled scene.
 STANDARD_CLASSES = ("ground", "wall", "table", "drill", "valve", "hose_nozzle", "door", "debris", "stairs",
@@ -326,16 +327,14 @@ class _Where:
         at = f"{self.path}: {self.table}" + (f": key {key!r}" if key else "")
         return ConfigError(f"{at}: {msg}")
 
+    @property
+    def where(self) -> str:
+        return f"{self.path}: {self.table}"
+
     def floats(self, table: Mapping, key: str, n: int, *, positive: bool = False) -> list[float]:
-        v = table[key]
-        if (not isinstance(v, list) or len(v) != n
-                or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)):
-            raise self.error(key, f"must be a list of {n} numbers, got {v!r}")
-        out = [float(x) for x in v]
-        if not all(math.isfinite(x) for x in out):
-            raise self.error(key, f"must be finite, got {v!r}")
+        out = floats(table, key, n, where=self.where).tolist()
         if positive and not all(x > 0 for x in out):
-            raise self.error(key, f"must be positive, got {v!r}")
+            raise self.error(key, f"must be positive, got {table[key]!r}")
         return out
 
     def number(self, table: Mapping, key: str, *, positive: bool = False, minimum: float | None = None) -> float:
@@ -360,11 +359,8 @@ class _Where:
             raise self.error(key, f"must be a table, got {v!r}")
         return v
 
-    def unknown(self, table: Mapping, allowed: set, what: str = "") -> None:
-        extra = sorted(set(table) - allowed)
-        if extra:
-            raise self.error(extra[0], f"unknown key{' in ' + what if what else ''}; expected one of "
-                                       f"{', '.join(sorted(allowed))}")
+    def unknown(self, table: Mapping, allowed: set, *, renamed: Mapping[str, str] | None = None) -> None:
+        check_keys(table, allowed, where=self.where, renamed=renamed)
 
 
 def examples_dir() -> Path:
@@ -385,7 +381,7 @@ def example_path(name: str) -> Path:
     return p
 
 
-def load_scene(source: str | os.PathLike, *, seed: int | None = None) -> Scene:
+def load_scene(source: str | os.PathLike, *, seed: int | None = None, allow_paths=None) -> Scene:
     """Load a scene from a TOML file, or a bundled example by name.
 
     Parameters
@@ -394,6 +390,8 @@ def load_scene(source: str | os.PathLike, *, seed: int | None = None) -> Scene:
         A ``.toml`` file, or the name of an example (see :func:`list_examples`).
     seed : int, optional
         Seed of the random placements; default the file's ``[scene] seed``, else 0.
+    allow_paths : sequence of path-like, optional
+        Folders whose files ``mesh`` entries may name besides the scene's own folder (see :mod:`mks.paths`).
 
     Raises
     ------
@@ -409,7 +407,10 @@ def load_scene(source: str | os.PathLike, *, seed: int | None = None) -> Scene:
         raise InputError(f"{p}: is a directory, expected a scene .toml file")
     if not p.is_file():
         raise InputError(f"{p}: no such scene file (bundled examples: {', '.join(list_examples())})")
-    return parse_scene(read_toml(p), path=p, seed=seed)
+    from mks.paths import allowed_paths
+
+    with allowed_paths(allow_paths):
+        return parse_scene(read_toml(p), path=p, seed=seed)
 
 
 def parse_scene(doc: Mapping, *, path: str | os.PathLike | None = None, seed: int | None = None) -> Scene:
@@ -493,6 +494,11 @@ def _parse_object(e: dict, w: _Where, base: Path, rng: np.random.Generator, plac
         count = e["count"]
         if not isinstance(count, int) or isinstance(count, bool) or count < 1:
             raise w.error("count", f"must be a positive integer, got {count!r}")
+        from mks.io.limits import current_limits
+
+        if count > current_limits().max_scene_objects:
+            raise w.error("count", f"{count} copies is more than the limit {current_limits().max_scene_objects} "
+                          "(ReadLimits.max_scene_objects)")
         if count > 1 and "place" not in e:
             raise w.error("count", "more than one copy needs 'place' (random placement)")
     prim_keys = sorted(set(e) & _PRIM_KEYS)
@@ -566,8 +572,13 @@ def _object_mesh(e: dict, kind: str, w: _Where, base: Path, scale: float,
             raise w.error("params", str(exc)) from None
         return mesh, library.library_class(lib), f"library:{lib}"
     rel = w.string(e, "mesh")
-    p = Path(rel) if os.path.isabs(rel) else base / rel
     from mks.io import read_mesh
+    from mks.paths import resolve_inside
+
+    try:
+        p = resolve_inside(rel, base=base, key="mesh")
+    except ConfigError as exc:
+        raise w.error("mesh", str(exc)) from None
 
     try:
         mesh = read_mesh(p)
@@ -581,40 +592,22 @@ def _object_mesh(e: dict, kind: str, w: _Where, base: Path, scale: float,
     return mesh, "mesh", f"mesh:{p}"
 
 
-def _rotation(table: Mapping, w: _Where, key_prefix: str = "") -> np.ndarray:
-    if "rpy_deg" in table and "quat_xyzw" in table:
-        raise w.error(key_prefix + "quat_xyzw", "give either rpy_deg or quat_xyzw, not both")
-    if "quat_xyzw" in table:
-        q = np.asarray(w.floats(table, "quat_xyzw", 4))
-        if np.linalg.norm(q) < 1e-9:
-            raise w.error(key_prefix + "quat_xyzw", "must be a non-zero quaternion")
-        return Rotation.from_quat(q / np.linalg.norm(q)).as_matrix()
+def _rotation(table: Mapping, w: _Where) -> np.ndarray:
+    """The rotation of a ``place`` table: ``rpy_deg`` or ``quaternion_xyzw`` (identity when neither)."""
+    if "rpy_deg" in table and "quaternion_xyzw" in table:
+        raise w.error("quaternion_xyzw", "give either rpy_deg or quaternion_xyzw, not both")
+    if "quaternion_xyzw" in table:
+        try:
+            return rotation_from_quaternion(w.floats(table, "quaternion_xyzw", 4))
+        except InputError as exc:
+            raise w.error("quaternion_xyzw", str(exc)) from None
     if "rpy_deg" in table:
-        # REP 103 fixed-axis roll, pitch, yaw: R = Rz(yaw) Ry(pitch) Rx(roll)
-        return Rotation.from_euler("xyz", w.floats(table, "rpy_deg", 3), degrees=True).as_matrix()
+        return rotation_from_rpy_deg(w.floats(table, "rpy_deg", 3))
     return np.eye(3)
 
 
 def _parse_pose(pose: dict, w: _Where) -> np.ndarray:
-    sub = _Where(w.path, w.table + ": pose")
-    sub.unknown(pose, {"xyz", "rpy_deg", "quat_xyzw", "matrix"})
-    if "matrix" in pose:
-        if len(pose) > 1:
-            raise sub.error("matrix", "a matrix pose takes no other keys")
-        m = pose["matrix"]
-        try:
-            T = np.asarray(m, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise sub.error("matrix", "must be 4 rows of 4 numbers") from None
-        try:
-            return check_transform(T, "matrix")
-        except InputError as exc:
-            raise sub.error("matrix", str(exc)) from None
-    T = np.eye(4)
-    T[:3, :3] = _rotation(pose, sub)
-    if "xyz" in pose:
-        T[:3, 3] = sub.floats(pose, "xyz", 3)
-    return T
+    return parse_pose(pose, where=f"{w.where}: pose")
 
 
 def _footprint(points_xy: np.ndarray) -> np.ndarray:
@@ -697,7 +690,8 @@ def _over_support(p: np.ndarray, contact: np.ndarray, *, tol: float) -> bool:
 def _place(mesh: trimesh.Trimesh, name: str, place: dict, w: _Where, rng: np.random.Generator,
            placed: list[SceneObject], hulls: dict, *, tries: int = 500) -> np.ndarray:
     sub = _Where(w.path, w.table + ": place")
-    sub.unknown(place, {"on", "margin", "gap", "yaw_deg", "rpy_deg", "quat_xyzw", "region"})
+    sub.unknown(place, {"on", "margin", "gap", "yaw_deg", "rpy_deg", "quaternion_xyzw", "region"},
+                renamed={"quat_xyzw": "quaternion_xyzw"})
     if "on" not in place:
         raise sub.error("on", "is required: the name of the supporting object (defined earlier)")
     on = sub.string(place, "on")
@@ -733,7 +727,7 @@ def _place(mesh: trimesh.Trimesh, name: str, place: dict, w: _Where, rng: np.ran
     above = float(sb[1, 2]) + 1.0
     for _ in range(tries):
         a = math.radians(rng.uniform(*yaw_range))
-        R = Rotation.from_euler("z", a).as_matrix() @ R_base
+        R = rotation_from_rpy_deg((0.0, 0.0, math.degrees(a))) @ R_base
         v = verts @ R.T
         fp = _footprint(v[:, :2])
         flo, fhi = fp.min(axis=0), fp.max(axis=0)

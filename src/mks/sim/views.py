@@ -16,7 +16,8 @@ from mks.sim.sensor_base import as_rng
 
 
 def render_views(obj, n_views: int, *, sensor=None, seed=0, elevation_deg=(10.0, 70.0), distance=None,
-                 name: str | None = None, cls: str | None = None, fill: float = 0.5) -> list[Frame]:
+                 name: str | None = None, cls: str | None = None, fill: float = 0.5, occluders: int = 0,
+                 occluder_size=((0.04, 0.3), (0.04, 0.35))) -> list[Frame]:
     """Render ``n_views`` views of one object, alone, from viewpoints sampled around it.
 
     Parameters
@@ -37,6 +38,14 @@ def render_views(obj, n_views: int, *, sensor=None, seed=0, elevation_deg=(10.0,
     name, cls : str, optional
         The object's name and class in the frames' ground truth (default the library name and class, or
         ``"object"``).
+    fill : float
+        Fraction of the image the object spans when ``distance`` is not given.
+    occluders : int
+        Up to this many boxes (a uniform number from 0 per view) stand between the object and the viewpoint on
+        the object's base plane (its lowest ``z``), hiding parts of it as neighbours on a table do; they are
+        objects ``1 ..`` of class ``"occluder"`` in the frame.
+    occluder_size : ((float, float), (float, float))
+        Ranges of the occluders' horizontal sides and of their heights, metres.
 
     Returns
     -------
@@ -86,8 +95,35 @@ def render_views(obj, n_views: int, *, sensor=None, seed=0, elevation_deg=(10.0,
         dist = rng.uniform(d_lo, d_hi)
         eye = centre + dist * np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
         T = look_at(eye, centre)
-        frame = sensor.capture(scene, T, seed=int(seeds[k]))
+        view_scene = scene
+        if occluders:
+            view_scene = Scene([scene.objects[0]] + _occluders(mesh, eye, rng, int(rng.integers(0, occluders + 1)),
+                                                               occluder_size), name=scene.name)
+        frame = sensor.capture(view_scene, T, seed=int(seeds[k]))
         meta = dict(frame.meta)
         meta["view"] = {"azimuth_deg": math.degrees(az), "elevation_deg": math.degrees(el), "distance": dist}
         frames.append(frame.with_meta(meta=meta))
     return frames
+
+
+def _occluders(mesh, eye, rng, n: int, size) -> list:
+    """``n`` boxes on the mesh's base plane between it and ``eye``, clear of the mesh's bounding circle."""
+    from mks.sim.primitives import primitive_mesh
+
+    (lo_s, hi_s), (lo_h, hi_h) = size
+    lo, hi = mesh.bounds
+    c = (lo + hi) / 2
+    r = float(np.linalg.norm(hi[:2] - lo[:2])) / 2
+    toward = np.asarray(eye[:2], dtype=np.float64) - c[:2]
+    toward /= max(float(np.linalg.norm(toward)), 1e-12)
+    side = np.array([-toward[1], toward[0]])
+    out = []
+    for i in range(n):
+        sx, sy, sz = rng.uniform(lo_s, hi_s), rng.uniform(lo_s, hi_s), rng.uniform(lo_h, hi_h)
+        half = math.hypot(sx, sy) / 2
+        xy = c[:2] + toward * rng.uniform(r + half + 0.02, r + half + 0.4) + side * rng.uniform(-r - half, r + half)
+        T = np.eye(4)
+        T[:3, :3] = trimesh.transformations.rotation_matrix(rng.uniform(0, math.pi), [0, 0, 1])[:3, :3]
+        T[:3, 3] = (xy[0], xy[1], lo[2] + sz / 2)
+        out.append(SceneObject(f"occluder_{i}", "occluder", primitive_mesh("box", size=(sx, sy, sz)), T))
+    return out

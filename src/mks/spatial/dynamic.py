@@ -25,10 +25,14 @@ from scipy.spatial import cKDTree
 
 from mks.errors import InputError
 from mks.spatial.graph import _scale_vector, check_neighbors, check_threshold, out_sets, union_graph
-from mks.spatial.kdtree import CHUNK, REORDER_MIN, KDIndex, as_points, exact_distances, locality_order, sort_rows, \
+from mks.spatial.kdtree import CHUNK, REORDER_MIN, KDIndex, as_points, locality_order, sort_rows, \
     widen
 
 __all__ = ["DynamicIndex", "DynamicProximityGraph"]
+
+#: About how many nodes a rho-ball around one changed point holds (rho = 2x the 99th percentile radius, so some
+#: (2.6)^3 m); above n / this many changed points, the stabbing query goes the other way round.
+_STAB_CANDIDATES = 256
 
 
 class _Block:
@@ -394,7 +398,11 @@ class DynamicIndex:
 
 
 class DynamicProximityGraph:
-    """The SPG of a changing point set, updated locally on every insert and delete.
+    """The SPG of a changing point set, updated locally after inserts and deletes.
+
+    Inserts and deletes are recorded at once (ids are assigned, bad ids refused) and applied together at the
+    next query (:meth:`neighbors`, :meth:`to_csr`, :attr:`ids`, :attr:`index`) or :meth:`commit`; the graph is
+    the same as if each had been applied alone.
 
     Parameters
     ----------
@@ -414,7 +422,12 @@ class DynamicProximityGraph:
         self.m = check_neighbors(m)
         self.threshold = check_threshold(threshold)
         self._scale = _scale_vector(scale, int(dim))
-        self.index = DynamicIndex(dim, buffer_size=buffer_size)
+        self._index = DynamicIndex(dim, buffer_size=buffer_size)
+        # Changes wait here until the next query (or commit): one batched update then costs a few vectorised
+        # tree queries instead of a dozen small ones per operation.
+        self._new: list[np.ndarray] = []
+        self._n_new = 0
+        self._gone: set[int] = set()
         self._out: dict[int, np.ndarray] = {}
         self._r = np.zeros(0)
         # Stabbing queries ("which nodes have p within r_i?") search radius rho, plus the few nodes whose r_i
@@ -423,65 +436,136 @@ class DynamicProximityGraph:
         self._big: set[int] = set()
 
     def __len__(self) -> int:
-        return len(self.index)
+        return len(self._index) + self._n_new - len(self._gone)
+
+    @property
+    def index(self) -> DynamicIndex:
+        """The dynamic index of the live points (pending changes applied first)."""
+        self.commit()
+        return self._index
 
     @property
     def ids(self) -> np.ndarray:
-        return self.index.ids
+        self.commit()
+        return self._index.ids
 
     def _scaled(self, points) -> np.ndarray:
-        P = as_points(points, name="points", dim=self.index.dim)
+        P = as_points(points, name="points", dim=self._index.dim)
         return P / self._scale if self._scale is not None else P
 
     # --------------------------------------------------------------------------------------- updates
     def insert(self, points) -> np.ndarray:
-        """Insert points (shape (dim,) or (n, dim)); returns their ids."""
+        """Insert points (shape (dim,) or (n, dim)); returns their ids (consecutive insertion numbers)."""
         P = self._scaled(points)
-        touched = self._stab(P)
-        ids = self.index.insert_batch(P)
-        self._recompute(np.union1d(touched, ids))
-        return ids
+        start = self._index._next + self._n_new
+        if len(P):
+            self._new.append(P)
+            self._n_new += len(P)
+        return np.arange(start, start + len(P), dtype=np.int64)
 
     def delete(self, ids) -> None:
         """Delete nodes by id."""
-        ids = np.unique(self.index._check_ids(ids))
-        touched = self._stab(self.index._X[ids])
-        self.index.delete(ids)
-        for i in ids.tolist():
+        arr = np.atleast_1d(np.asarray(ids))
+        if arr.dtype.kind not in "iu":
+            raise InputError(f"ids must be integers, got dtype {arr.dtype}")
+        base = self._index._next
+        for i in np.unique(arr.astype(np.int64)).tolist():
+            live = (0 <= i < base and self._index._alive[i]) or base <= i < base + self._n_new
+            if not live or i in self._gone:
+                raise InputError(f"id {i} is not a live point of the index")
+        self._gone.update(int(i) for i in arr.tolist())
+
+    def commit(self) -> None:
+        """Apply the pending inserts and deletes (queries do this themselves).
+
+        The SPG is a function of the point set, so a batch may be applied as its deletes of old points, then
+        its inserts of points that survive it: by the locality argument applied op by op, the out-sets that
+        change belong to nodes with ``d(i, p) <= r_i`` (old radii) for a changed point p, plus the new nodes.
+        """
+        if not self._n_new and not self._gone:
+            return
+        base = self._index._next
+        P = np.concatenate(self._new) if self._new else np.zeros((0, self._index.dim))
+        gone = np.fromiter(self._gone, dtype=np.int64, count=len(self._gone))
+        gone.sort()
+        self._new, self._n_new, self._gone = [], 0, set()
+        old_gone = gone[gone < base]
+        keep_new = np.ones(len(P), dtype=bool)
+        keep_new[gone[gone >= base] - base] = False
+        touched = self._stab(np.concatenate([self._index._X[old_gone], P[keep_new]]))
+        ids = self._index.insert_batch(P) if len(P) else np.zeros(0, np.int64)
+        if len(gone):
+            self._index.delete(gone)
+        for i in old_gone.tolist():
             self._out.pop(i, None)
             self._big.discard(i)
-        self._recompute(np.setdiff1d(touched, ids))
+        self._recompute(np.union1d(np.setdiff1d(touched, old_gone), ids[keep_new]))
 
     def _stab(self, P: np.ndarray) -> np.ndarray:
-        """Live nodes i with ``d(i, p) <= r_i`` for some row p of P."""
-        if len(self.index) == 0 or len(P) == 0:
+        """Live nodes i with ``d(i, p) <= r_i`` for some row p of P (exactly: :meth:`neighbors` relies on it)."""
+        if len(self._index) == 0 or len(P) == 0:
             return np.zeros(0, np.int64)
-        indptr, ids, d = self.index.radius(P, self._rho)
+        if len(P) * _STAB_CANDIDATES > len(self._index):
+            # Many changed points: one query per live node into a small tree of the changed points is cheaper
+            # than a rho-ball around each changed point.
+            return self._within(self._index.ids, P)
+        indptr, ids, d = self._index.radius(P, self._rho)
         found = [ids[d <= self._r[ids]]]
         if self._big:
-            big = np.fromiter(self._big, dtype=np.int64, count=len(self._big))
-            d = exact_distances(self.index._X, P, np.broadcast_to(big, (len(P), len(big))))
-            found.append(big[(d <= self._r[big][None, :]).any(axis=0)])
+            # Nodes with radii above rho, the other way round.
+            found.append(self._within(np.fromiter(self._big, dtype=np.int64, count=len(self._big)), P))
         return np.unique(np.concatenate(found))
+
+    def _within(self, nodes: np.ndarray, P: np.ndarray) -> np.ndarray:
+        """The nodes with some row of P within their radius ``r_i``: a tree over P proposes (slightly widened
+        radii), the exact distance formula decides."""
+        r = self._r[nodes]
+        hit = ~np.isfinite(r)
+        fin = np.flatnonzero(~hit)
+        if fin.size:
+            tree = cKDTree(P)
+            X = self._index._X[nodes[fin]]
+            wide = widen(r[fin])
+            cand = np.flatnonzero(np.asarray(tree.query_ball_point(X, wide, return_length=True)) > 0)
+            if cand.size:
+                lists = tree.query_ball_point(X[cand], wide[cand])
+                counts = np.fromiter((len(x) for x in lists), dtype=np.int64, count=len(lists))
+                j = np.fromiter((v for x in lists for v in x), dtype=np.int64, count=int(counts.sum()))
+                q = np.repeat(cand, counts)
+                diff = X[q] - P[j]
+                ok = np.sqrt((diff * diff).sum(axis=-1)) <= r[fin][q]
+                hit[fin[q[ok]]] = True
+        return nodes[hit]
 
     def _recompute(self, nodes: np.ndarray) -> None:
         if nodes.size == 0:
             return
-        if len(self._r) < self.index._next:
-            self._r = np.concatenate([self._r, np.zeros(len(self.index._alive) - len(self._r))])
-        counts, flat, r = out_sets(self.index, self.index._X[nodes], nodes, self.m, self.threshold)
-        for i, part, ri in zip(nodes.tolist(), np.split(flat, np.cumsum(counts)[:-1]), r.tolist()):
-            self._out[i] = part
-            self._r[i] = ri
-            if ri > self._rho:
-                self._big.add(i)
-            else:
-                self._big.discard(i)
-        if len(self._big) > max(32, len(self.index) // 32):
+        if len(self._r) < self._index._next:
+            self._r = np.concatenate([self._r, np.zeros(len(self._index._alive) - len(self._r))])
+        if nodes.size > len(self._index) // 2:
+            # Most nodes change (a large batch): one static tree over the live points answers faster than the
+            # dynamic index's several trees; answers are the same (both exact).
+            live = self._index.ids
+            static = KDIndex(self._index._X[live])
+            pos = np.searchsorted(live, nodes)
+            counts, flat, r = out_sets(static, static.points[pos], pos, self.m, self.threshold)
+            flat = live[flat]
+        else:
+            counts, flat, r = out_sets(self._index, self._index._X[nodes], nodes, self.m, self.threshold)
+        ends = np.cumsum(counts)
+        out = self._out
+        # Copies, not views: a view would keep the whole batch's array alive as long as any one node kept it.
+        for i, a, b in zip(nodes.tolist(), (ends - counts).tolist(), ends.tolist()):
+            out[i] = flat[a:b].copy()
+        self._r[nodes] = r
+        big = r > self._rho
+        self._big.difference_update(nodes[~big].tolist())
+        self._big.update(nodes[big].tolist())
+        if len(self._big) > max(32, len(self._index) // 32):
             self._retune()
 
     def _retune(self) -> None:
-        live = self.index.ids
+        live = self._index.ids
         r = self._r[live]
         finite = r[np.isfinite(r)]
         q = float(np.quantile(finite, 0.99)) if finite.size else 0.0
@@ -491,8 +575,9 @@ class DynamicProximityGraph:
     # --------------------------------------------------------------------------------------- queries
     def neighbors(self, i: int) -> np.ndarray:
         """Neighbours of node i, ascending ids."""
-        i = int(self.index._check_ids(i)[0])
-        into = self._stab(self.index._X[i:i + 1])
+        self.commit()
+        i = int(self._index._check_ids(i)[0])
+        into = self._stab(self._index._X[i:i + 1])
         return np.union1d(self._out[i], into[into != i])
 
     def to_csr(self) -> tuple[sp.csr_matrix, np.ndarray]:
@@ -500,14 +585,15 @@ class DynamicProximityGraph:
 
         Equal to :func:`~mks.spatial.graph.proximity_graph` of the live points in that order.
         """
-        ids = self.index.ids
+        self.commit()
+        ids = self._index.ids
         n = len(ids)
         if n == 0:
             return sp.csr_matrix((0, 0)), ids
-        row_of = np.full(self.index._next, -1, dtype=np.int64)
+        row_of = np.full(self._index._next, -1, dtype=np.int64)
         row_of[ids] = np.arange(n)
         sets = [self._out[i] for i in ids.tolist()]
         counts = np.fromiter((len(s) for s in sets), dtype=np.int64, count=n)
         didx = row_of[np.concatenate(sets)] if counts.sum() else np.zeros(0, np.int64)
-        P = np.ascontiguousarray(self.index._X[ids])
+        P = np.ascontiguousarray(self._index._X[ids])
         return union_graph(P, np.arange(n), counts, didx), ids

@@ -15,6 +15,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from mks.errors import InputError
+from mks.frame import Frame
+from mks.validation import as_points as _as_points
 from mks.spatial import _assemble
 
 #: Relative slack added to radii handed to the tree, far above float64 rounding of a distance (~1e-16).
@@ -77,21 +79,74 @@ def pair_distances(points: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarr
 
 
 def as_points(X, *, name: str = "points", dim: int | None = None, allow_nonfinite: bool = False) -> np.ndarray:
-    """Check and convert an ``(N, k)`` array of coordinates to C-contiguous float64."""
-    arr = np.asarray(X)
-    if arr.dtype.kind not in "biuf":
-        raise InputError(f"{name} must be numeric, got dtype {arr.dtype}")
-    if arr.ndim == 1 and dim is not None and arr.shape[0] == dim:
+    """Check and convert an ``(N, k)`` array of coordinates to C-contiguous float64.
+
+    A thin front of :func:`mks.validation.as_points`: a 1-D array of ``dim`` numbers is one row, and non-finite
+    rows raise :class:`~mks.errors.InputError` unless ``allow_nonfinite`` (NaN policy "raise" or "keep").
+    """
+    arr = X if isinstance(X, Frame) else np.asarray(X)
+    if not isinstance(arr, Frame) and arr.ndim == 1 and dim is not None and arr.shape[0] == dim:
         arr = arr[None, :]
-    if arr.ndim != 2:
-        raise InputError(f"{name} must have shape (N, k), got {arr.shape}")
-    if dim is not None and arr.shape[1] != dim:
-        raise InputError(f"{name} must have {dim} columns, got {arr.shape[1]}")
-    arr = np.ascontiguousarray(arr, dtype=np.float64)
-    if not allow_nonfinite and arr.size and not np.isfinite(arr).all():
-        bad = int((~np.isfinite(arr)).any(axis=1).sum())
-        raise InputError(f"{name}: {bad} row(s) hold NaN or inf")
-    return arr
+    return _as_points(arr, nan="keep" if allow_nonfinite else "raise", dim=dim, name=name)
+
+
+#: Number of k-d trees built through :func:`build_tree` (and recorded by :func:`record_build`) in this process.
+#: Read it with :func:`tree_builds`; :func:`count_tree_builds` counts within a block.
+_BUILDS = [0]
+
+
+def record_build(n: int = 1) -> None:
+    """Count ``n`` k-d tree constructions made without :func:`build_tree` (another backend)."""
+    _BUILDS[0] += n
+
+
+def tree_builds() -> int:
+    """k-d trees built so far in this process (through :func:`build_tree` or :func:`record_build`)."""
+    return _BUILDS[0]
+
+
+@contextlib.contextmanager
+def count_tree_builds():
+    """Count the k-d trees built inside a ``with`` block.
+
+    >>> with count_tree_builds() as built:
+    ...     _ = build_tree(np.zeros((4, 3)))
+    >>> built()
+    1
+    """
+    start = _BUILDS[0]
+    yield lambda: _BUILDS[0] - start
+
+
+def build_tree(points, **kwargs) -> cKDTree:
+    """A :class:`scipy.spatial.cKDTree` over ``points`` (N, k), counted by :func:`tree_builds`.
+
+    This is the index the algorithms of mks accept as ``tree=`` (normals, clustering, ICP, PPF detection and
+    verification): built over exactly the points they are given, rows in the same order. ``kwargs`` go to
+    cKDTree (``leafsize``, ``balanced_tree``, ``compact_nodes``). NaN policy: a non-finite row raises
+    :class:`~mks.errors.InputError`.
+    """
+    tree = cKDTree(_as_points(points, nan="raise", dim=None, name="tree points"), **kwargs)
+    _BUILDS[0] += 1
+    return tree
+
+
+def check_tree(tree, n: int, *, name: str = "tree"):
+    """The cKDTree of ``tree`` (a cKDTree, or a :class:`KDIndex`'s), checked to index ``n`` points.
+
+    Raises
+    ------
+    InputError
+        Not a k-d tree, or one over a different number of points.
+    """
+    if isinstance(tree, KDIndex):
+        tree = tree.tree
+    if not isinstance(tree, cKDTree):
+        raise InputError(f"{name} must be a scipy.spatial.cKDTree (see mks.spatial.kdtree.build_tree), got "
+                         f"{type(tree).__name__}")
+    if tree.n != n:
+        raise InputError(f"{name} indexes {tree.n} points, but {n} are given: build it over the same points")
+    return tree
 
 
 def sort_rows(D: np.ndarray, I: np.ndarray, need: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -176,11 +231,12 @@ class KDIndex:
                 raise InputError("backend 'pykdtree' asked for, but pykdtree is not installed")
             if KDTree is not None:
                 self._pyk = KDTree(self.points, leafsize=leafsize)
+                record_build()
         if self.n and self._pyk is None:
             self._build_ckd()
 
     def _build_ckd(self):
-        self._ckd = cKDTree(self.points, leafsize=self._leafsize, balanced_tree=self._balanced,
+        self._ckd = build_tree(self.points, leafsize=self._leafsize, balanced_tree=self._balanced,
                             compact_nodes=self._balanced)
         return self._ckd
 

@@ -3,6 +3,11 @@
 >>> det = PPFDetector().fit(mks.io.read_mesh("bunny.ply"))           # doctest: +SKIP
 >>> result = det.detect(mks.io.read("scan.pcd"))                      # doctest: +SKIP
 >>> result.instances[0].T_scene_model, result.instances[0].score      # doctest: +SKIP
+
+Verification is ``"plain"`` (the fraction of the visible model that the scene explains) or ``"occlusion"``
+(:mod:`mks.models.ppf.occlusion`: model points hidden behind other scene points leave the denominator, model
+points the sensor saw through count against the pose); ``"auto"`` takes the occlusion-aware score whenever the
+scene has a viewpoint. One detect call builds one k-d tree per cloud it looks at (see ``docs/detection.md``).
 """
 from __future__ import annotations
 
@@ -17,10 +22,15 @@ from mks.errors import ConfigError, InputError
 from mks.frame import Frame
 from mks.models.ppf.cloud import prepare_cloud
 from mks.models.ppf.feature import local_frames, pose_from_alignment
+from mks.models.ppf.kernels import greedy_clusters, grid_index, vote
 from mks.models.ppf.model import ModelSettings, PPFModel
+from mks.models.ppf.occlusion import OcclusionScorer
 from mks.models.ppf.verify import suppress, verify_pose, visible_mask
 from mks.transform import transform_points, transform_vectors
-from mks.models.ppf.kernels import greedy_clusters, grid_index, vote
+from mks.validation import as_normals, as_points, check_choice, finite_rows
+
+#: Verification modes of :meth:`PPFDetector.detect`.
+VERIFY_MODES = ("plain", "occlusion", "auto")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,6 +70,41 @@ class MatchSettings:
     max_overlap : float
         Non-maximum suppression: a hypothesis whose scene inliers are more than this fraction explained by a better
         one is dropped.
+    verify : {"plain", "occlusion", "auto"}
+        Which score decides: ``plain`` (the inlier fraction of the visible model), ``occlusion`` (occlusion-aware,
+        against the whole scene; needs a viewpoint) or ``auto`` (occlusion-aware when the scene has a viewpoint:
+        an organized frame's or a frame's ``T_frame_sensor`` origin, or an explicit ``viewpoint=``).
+    min_plain_score : float
+        With occlusion-aware verification: the plain score a hypothesis needs before it is scored against the
+        whole scene (``min_score`` then applies to the occlusion-aware score).
+    occlusion_depth_margin : float
+        Occlusion-aware verification: metres by which a scene point on a model point's ray must be nearer
+        (occluder) or farther (the sensor saw through the model).
+    occlusion_angular_radius_deg : float
+        Occlusion-aware verification: a scene point within this angle of a model point's ray stands for the ray.
+    min_visible_fraction : float
+        Occlusion-aware verification: the score divides by at least this fraction of the model points that face
+        the sensor, so that a pose hiding most of the model behind other surfaces (sunk into a table) cannot
+        score high on the few points left.
+    flip_check : bool
+        Compare every surviving hypothesis with its 180-degree flips about the model's three principal axes
+        (each refined by ICP) and keep the best-scoring one: symmetric-looking objects are often found turned
+        over.
+    min_occlusion_score : float
+        The default ``min_score`` when occlusion-aware verification decides (its scores run higher than the
+        plain ones: the points it cannot judge leave the denominator); a ``min_score`` given to
+        :meth:`PPFDetector.detect` applies to whichever score decides.
+    min_margin : float
+        Ambiguity test: an instance is reported only when its score (with occlusion-aware verification, the mean
+        of the occlusion-aware and the plain score) exceeds, by at least this much, that of every
+        *rival*: a verified hypothesis (suppressed ones included) that competes for the same place (model
+        centroids within one diameter) with its centroid moved by more than ``rival_distance`` or a different
+        surface (farther than ``rival_distance`` on average from the instance's, nearest points: poses that a
+        symmetry of the model maps onto each other are not rivals). A flat or featureless model that slides along a surface, or an object that fits its place
+        turned about as well, is then not found rather than found at a guess. Copies of the object farther
+        apart are instances, not rivals. 0 disables the test.
+    rival_distance : float
+        Relative to the model diameter; see ``min_margin``.
     """
 
     reference_step: int = 5
@@ -77,6 +122,15 @@ class MatchSettings:
     min_score: float = 0.5
     instances: int = 10
     max_overlap: float = 0.5
+    verify: str = "auto"
+    min_plain_score: float = 0.0
+    occlusion_depth_margin: float = 0.02
+    occlusion_angular_radius_deg: float = 0.25
+    min_visible_fraction: float = 0.5
+    flip_check: bool = True
+    min_occlusion_score: float = 0.9
+    min_margin: float = 0.1
+    rival_distance: float = 0.1
 
     def __post_init__(self):
         def need(cond, key, what):
@@ -99,6 +153,15 @@ class MatchSettings:
         need(0 <= self.min_score <= 1, "min_score", "in [0, 1]")
         need(isinstance(self.instances, int) and self.instances >= 1, "instances", "an integer >= 1")
         need(0 <= self.max_overlap <= 1, "max_overlap", "in [0, 1]")
+        need(self.verify in VERIFY_MODES, "verify", f"one of {', '.join(VERIFY_MODES)}")
+        need(0 <= self.min_plain_score <= 1, "min_plain_score", "in [0, 1]")
+        need(self.occlusion_depth_margin >= 0, "occlusion_depth_margin", ">= 0")
+        need(0 < self.occlusion_angular_radius_deg < 90, "occlusion_angular_radius_deg", "in (0, 90)")
+        need(0 <= self.min_visible_fraction <= 1, "min_visible_fraction", "in [0, 1]")
+        need(isinstance(self.flip_check, (bool, np.bool_)), "flip_check", "true or false")
+        need(0 <= self.min_margin <= 1, "min_margin", "in [0, 1]")
+        need(0 <= self.min_occlusion_score <= 1, "min_occlusion_score", "in [0, 1]")
+        need(self.rival_distance > 0, "rival_distance", "positive")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -110,46 +173,86 @@ class Detection:
     T_scene_model : ndarray, shape (4, 4)
         Pose of the model in the scene: ``p_scene = T_scene_model @ p_model``.
     score : float
-        Fraction of the counted model points (the visible ones, when the viewpoint is known) that have a scene
-        point within the inlier distance with an agreeing normal.
+        The score that decided, in [0, 1]. Plain verification: the fraction of the counted model points (the
+        visible ones, when the viewpoint is known) that have a scene point within the inlier distance with an
+        agreeing normal. Occlusion-aware verification: ``occlusion["score"]``.
     inlier_fraction : float
-        The same fraction over all model points, visible or not.
+        The plain fraction over all model points, visible or not.
     votes : int
         Votes of the pose cluster the instance came from.
+    plain_score : float, optional
+        With occlusion-aware verification, the plain score (None otherwise: it is ``score``).
+    occlusion : dict, optional
+        With occlusion-aware verification, the counts of :meth:`~mks.models.ppf.occlusion.OcclusionScorer.score`
+        (``score``, ``counted``, ``explained``, ``facing``, ``occluded``, ``violations``).
     """
 
     T_scene_model: np.ndarray
     score: float
     inlier_fraction: float
     votes: int
+    plain_score: float | None = None
+    occlusion: dict | None = None
 
     def to_json(self) -> dict:
-        return {"T_scene_model": np.asarray(self.T_scene_model).tolist(), "score": self.score,
-                "inlier_fraction": self.inlier_fraction}
+        """``T_scene_model``, ``score``, ``inlier_fraction``; with occlusion-aware verification also
+        ``plain_score`` and ``occlusion``."""
+        out = {"T_scene_model": np.asarray(self.T_scene_model).tolist(), "score": self.score,
+               "inlier_fraction": self.inlier_fraction}
+        if self.occlusion is not None:
+            out["plain_score"] = self.plain_score
+            out["occlusion"] = dict(self.occlusion)
+        return out
 
 
 @dataclasses.dataclass(frozen=True)
 class DetectionResult:
-    """Instances best first, and the seconds spent in ``train`` (0 unless this call trained), ``match`` (scene
-    preparation, voting, clustering) and ``refine`` (ICP, verification, suppression)."""
+    """What one :meth:`PPFDetector.detect` call found.
+
+    Attributes
+    ----------
+    instances : list of Detection
+        Best first, each with ``score >= min_score``.
+    seconds : dict
+        Seconds spent in ``train`` (0 unless this call trained), ``match`` (scene preparation, voting,
+        clustering) and ``refine`` (ICP, verification, suppression).
+    verification : {"plain", "occlusion"}
+        The scoring that decided.
+    best_rejected : Detection, optional
+        When no instance passed ``min_score``: the best-scoring hypothesis that was verified and rejected (None
+        when instances were found, or when no hypothesis got that far).
+    tree_builds : int
+        k-d trees this call built (see :func:`mks.spatial.kdtree.build_tree`).
+    """
 
     instances: list[Detection]
     seconds: dict[str, float]
+    verification: str = "plain"
+    best_rejected: Detection | None = None
+    tree_builds: int = 0
 
     def to_json(self) -> dict:
-        return {"instances": [d.to_json() for d in self.instances], "seconds": dict(self.seconds)}
+        """``instances``, ``seconds``, ``verification``, and ``best_rejected`` (``score``, ``T_scene_model``)
+        when nothing passed."""
+        out = {"instances": [d.to_json() for d in self.instances], "seconds": dict(self.seconds),
+               "verification": self.verification}
+        if self.best_rejected is not None and not self.instances:
+            out["best_rejected"] = {"score": self.best_rejected.score,
+                                    "T_scene_model": np.asarray(self.best_rejected.T_scene_model).tolist()}
+        return out
 
 
 def _frame_arrays(scene) -> tuple[np.ndarray, np.ndarray | None, bool, Frame | None]:
+    """Points and normals of a scene (NaN policy: kept here; :func:`prepare_cloud` drops them)."""
     if isinstance(scene, Frame):
-        if not scene.has_xyz:
-            raise InputError(f"the scene has no x y z fields; fields are {scene.names}")
-        return (np.asarray(scene.xyz, dtype=np.float64), np.asarray(scene.normals, dtype=np.float64)
-                if scene.has_normals else None, scene.is_organized, scene)
-    p = np.asarray(scene, dtype=np.float64)
+        return (as_points(scene, nan="keep", name="scene"),
+                as_normals(scene, nan="keep", name="scene normals") if scene.has_normals else None,
+                scene.is_organized, scene)
+    p = np.asarray(scene)
     if p.ndim != 2 or p.shape[1] not in (3, 6):
         raise InputError(f"a scene array must have shape (N, 3) or (N, 6) with normals, got {p.shape}")
-    return p[:, :3], (p[:, 3:] if p.shape[1] == 6 else None), False, None
+    pts = as_points(p[:, :3], nan="keep", name="scene")
+    return pts, (as_normals(p[:, 3:], nan="keep", name="scene normals") if p.shape[1] == 6 else None), False, None
 
 
 def scene_viewpoint(scene, viewpoint="auto") -> np.ndarray | None:
@@ -233,57 +336,178 @@ class PPFDetector:
 
     # ------------------------------------------------------------------------------------------ matching
     def detect(self, scene, *, instances: int | None = None, min_score: float | None = None,
-               viewpoint="auto", orient_normals: bool = True) -> DetectionResult:
+               viewpoint="auto", orient_normals: bool = True, verify: str | None = None,
+               min_plain_score: float | None = None, occluders=None, tree: cKDTree | None = None
+               ) -> DetectionResult:
         """Find instances of the model in a scene.
 
         Parameters
         ----------
         scene : Frame or ndarray, shape (N, 3) or (N, 6)
-            Scene points in metres (NaN rows ignored), optionally with normals.
+            Scene points in metres, optionally with normals. NaN policy: rows holding NaN or inf (or a NaN or
+            zero normal) are dropped; fewer than 3 finite rows is an :class:`~mks.errors.InputError`.
         instances, min_score : optional
-            Override :class:`MatchSettings` ``instances`` and ``min_score``.
+            Override :class:`MatchSettings` ``instances`` and ``min_score`` (``min_score`` applies to the score
+            of the chosen verification).
         viewpoint : "auto", None or array_like (3,)
             Sensor position in the scene frame (see :func:`scene_viewpoint`); it orients estimated normals and
             restricts the score to visible model points.
         orient_normals : bool
             Re-choose the signs of normals the scene comes with (default; file normals often point to an
             arbitrary origin). False keeps them; estimated normals are always oriented.
+        verify : {"plain", "occlusion", "auto"}, optional
+            Override :class:`MatchSettings` ``verify``. ``occlusion`` needs a viewpoint; ``auto`` uses the
+            occlusion-aware score exactly when the scene has one (not a guessed one). Occlusion-aware: the best
+            ``instances`` hypotheses that pass ``min_plain_score`` on the plain score are scored against
+            ``occluders`` and kept when that score reaches ``min_score``.
+        min_plain_score : float, optional
+            Override :class:`MatchSettings` ``min_plain_score``.
+        occluders : Frame or array_like (M, 3), optional
+            Occlusion-aware verification: the whole scene seen from the viewpoint, in the scene frame (for a
+            cluster cut from a larger cloud, that cloud); default the scene itself. NaN rows are dropped.
+        tree : scipy.spatial.cKDTree, optional
+            Prebuilt index over the scene's finite rows, in order (``build_tree(frame.finite().xyz)``). It
+            serves the orientation of given normals and, when ``occluders`` is None, occlusion-aware
+            verification; the subsampled levels get their own tree, built once per call.
 
         Returns
         -------
         DetectionResult
-            Instances best first with ``score >= min_score``, and timings.
+            Instances best first with ``score >= min_score``, the verification used, the best rejected
+            hypothesis when none passed, and timings.
         """
+        from mks.spatial.kdtree import count_tree_builds
+
         if self.model_ is None:
             raise InputError("PPFDetector.detect called before fit")
         ms = self.match_settings
         k_max = ms.instances if instances is None else int(instances)
+        mode = check_choice(ms.verify if verify is None else verify, VERIFY_MODES, "verify")
         s_min = ms.min_score if min_score is None else float(min_score)
+        plain_min = ms.min_plain_score if min_plain_score is None else float(min_plain_score)
         if k_max < 1:
             raise ConfigError(f"instances must be >= 1, got {k_max}")
         if not 0 <= s_min <= 1:
             raise ConfigError(f"min_score must be in [0, 1], got {s_min}")
+        if not 0 <= plain_min <= 1:
+            raise ConfigError(f"min_plain_score must be in [0, 1], got {plain_min}")
         model = self.model_
         points, normals, _, frame = _frame_arrays(scene)
         vp = scene_viewpoint(frame if frame is not None else None, viewpoint)
+        if mode == "auto":
+            mode = "occlusion" if vp is not None else "plain"
+        elif mode == "occlusion" and vp is None:
+            raise ConfigError("verify='occlusion' needs a viewpoint: pass viewpoint= or a frame with its sensor "
+                              "pose (T_frame_sensor)")
+        if mode == "occlusion" and min_score is None:
+            s_min = ms.min_occlusion_score
 
-        t0 = time.perf_counter()
-        cloud = prepare_cloud(points, normals, step=model.step, dense_fraction=model.settings.dense_fraction,
-                              normal_radius=model.settings.normal_radius * model.step,
-                              normal_cluster_deg=model.settings.normal_cluster_deg, viewpoint=vp,
-                              orient=orient_normals)
-        if vp is None and cloud.viewpoint is not None:
-            vp = cloud.viewpoint
-        elif vp is None and cloud.view_direction is not None:
-            # A single view without a known sensor: a far virtual sensor along the direction it was seen from.
-            c = cloud.dense_points.mean(axis=0)
-            extent = float(np.linalg.norm(cloud.dense_points - c, axis=1).max())
-            vp = c + cloud.view_direction * (10.0 * (extent + model.diameter))
-        poses, votes = self._vote_and_cluster(cloud.points, cloud.normals)
-        t1 = time.perf_counter()
-        found = self._refine_and_verify(poses, votes, cloud, vp, k_max, s_min)
-        t2 = time.perf_counter()
-        return DetectionResult(found, {"train": self.train_seconds_, "match": t1 - t0, "refine": t2 - t1})
+        with count_tree_builds() as built:
+            t0 = time.perf_counter()
+            cloud = prepare_cloud(points, normals, step=model.step, dense_fraction=model.settings.dense_fraction,
+                                  normal_radius=model.settings.normal_radius * model.step,
+                                  normal_cluster_deg=model.settings.normal_cluster_deg, viewpoint=vp,
+                                  orient=orient_normals, tree=tree if normals is None or
+                                  finite_rows(normals).all() else None)
+            sensor = vp
+            if vp is None and cloud.viewpoint is not None:
+                vp = cloud.viewpoint
+            elif vp is None and cloud.view_direction is not None:
+                # A single view without a known sensor: a far virtual sensor along the direction it was seen from.
+                c = cloud.dense_points.mean(axis=0)
+                extent = float(np.linalg.norm(cloud.dense_points - c, axis=1).max())
+                vp = c + cloud.view_direction * (10.0 * (extent + model.diameter))
+            poses, votes = self._vote_and_cluster(cloud.points, cloud.normals)
+            t1 = time.perf_counter()
+            s_plain = plain_min if mode == "occlusion" else s_min
+            # A few hypotheses beyond the instances asked for are verified too: the rivals of the ambiguity test.
+            extra = 2 if ms.min_margin > 0 else 0
+            found, rejected, tried = self._refine_and_verify(poses, votes, cloud, vp, k_max + extra, s_plain)
+            if mode == "occlusion":
+                scorer = None
+                if found or rejected is not None:
+                    scorer = OcclusionScorer(points if occluders is None else occluders, sensor,
+                                             depth_margin=ms.occlusion_depth_margin,
+                                             angular_radius=math.radians(ms.occlusion_angular_radius_deg),
+                                             tree=tree if occluders is None else None)
+                found, rejected = self._occlusion_verify(found, rejected, s_min, scorer)
+                if ms.min_margin > 0 and found:
+                    tried = [self._occlusion_rescore(scorer, d) for d in tried]
+            found, rejected = self._unambiguous(found, rejected, k_max, tried)
+            t2 = time.perf_counter()
+        return DetectionResult(found, {"train": self.train_seconds_, "match": t1 - t0, "refine": t2 - t1},
+                               verification=mode, best_rejected=None if found else rejected,
+                               tree_builds=built())
+
+    def _unambiguous(self, found: list[Detection], rejected: Detection | None, k_max: int,
+                     tried: list[Detection]) -> tuple[list[Detection], Detection | None]:
+        """The best ``k_max`` instances that beat every rival by ``min_margin`` (see :class:`MatchSettings`).
+
+        Rivals are drawn from the other verified hypotheses: those beyond ``k_max``, the best rejected one, and
+        every hypothesis of the first refinement stage (``tried``), suppressed ones included: a model that
+        slides along a plane gives many overlapping, equally good poses, which suppression alone would hide."""
+        ms, model = self.match_settings, self.model_
+        found = sorted(found, key=lambda d: -(d.score + (d.score if d.plain_score is None else d.plain_score)))
+        reported = found[:k_max]
+        others = found[k_max:] + ([rejected] if rejected is not None else []) + list(tried)
+        if ms.min_margin <= 0 or not reported:
+            return reported, rejected
+        pts = model.dense_points
+        limit = ms.rival_distance * model.diameter
+
+        c = model.centroid
+
+        def apart(a: Detection, b: Detection) -> bool:
+            # A rival competes for the same place (centroids within a diameter: another copy of the object
+            # farther off is an instance, not a rival) with a different surface.
+            ca, cb = transform_points(a.T_scene_model, c[None])[0], transform_points(b.T_scene_model, c[None])[0]
+            shift = float(np.linalg.norm(ca - cb))
+            if shift > model.diameter:
+                return False
+            if shift > limit:  # slid along itself (a rod along its axis): the surfaces overlap, the place differs
+                return True
+            pa, pb = transform_points(a.T_scene_model, pts), transform_points(b.T_scene_model, pts)
+            return float(cKDTree(pa).query(pb)[0].mean()) > limit
+
+        def key(d: Detection) -> float:
+            # The mean of both scores: occlusion-aware scores saturate near 1 for a pose and its slight shifts,
+            # the plain score still tells them apart.
+            return 0.5 * (d.score + (d.score if d.plain_score is None else d.plain_score))
+
+        rivals = [d for d in others if all(apart(d, r) for r in reported)]
+        best_rival = max((key(d) for d in rivals), default=0.0)
+        kept = [d for d in reported if key(d) >= best_rival + ms.min_margin]
+        if kept:
+            return kept, rejected
+        # Nothing unambiguous: the best instance becomes the best rejected one.
+        return [], reported[0]
+
+    def _occlusion_rescore(self, scorer: OcclusionScorer, d: Detection) -> Detection:
+        """``d`` with its occlusion-aware score (the plain one kept as ``plain_score``)."""
+        model, ms = self.model_, self.match_settings
+        v = scorer.score(d.T_scene_model, model.dense_points, model.dense_normals,
+                         inlier_distance=ms.inlier_distance * model.step)
+        # Most of the facing model hidden behind other surfaces: too little is left to vouch for the pose.
+        floor = ms.min_visible_fraction * v["facing"]
+        if v["counted"] < floor:
+            v = {**v, "score": v["explained"] / max(floor, 1.0)}
+        return dataclasses.replace(d, score=float(v["score"]), plain_score=d.score, occlusion=v)
+
+    def _occlusion_verify(self, found: list[Detection], rejected: Detection | None, s_min: float,
+                          scorer: OcclusionScorer | None) -> tuple[list[Detection], Detection | None]:
+        """Score plain-verified hypotheses against the whole scene; keep those reaching ``s_min``."""
+        candidates = list(found) if found else ([rejected] if rejected is not None else [])
+        if not candidates or scorer is None:
+            return [], None
+        scored = [self._occlusion_rescore(scorer, d) for d in candidates]
+        # Ranked by the mean of the two scores: several occlusion-aware scores saturate near 1, where the plain
+        # score still tells the better fit.
+        scored.sort(key=lambda d: -(d.score + d.plain_score))
+        if not found:  # only the plain-rejected hypothesis was scored, to report it
+            return [], scored[0]
+        kept = [d for d in scored if d.score >= s_min]
+        best_rejected = next((d for d in scored if d.score < s_min), None)
+        return kept, best_rejected
 
     predict = detect
 
@@ -333,16 +557,20 @@ class PPFDetector:
             out[k, 3, 3] = 1.0
         return out, total[best].astype(np.int64)
 
-    def _refine_and_verify(self, poses, votes, cloud, vp, k_max, s_min) -> list[Detection]:
+    def _refine_and_verify(self, poses, votes, cloud, vp, k_max, s_min
+                           ) -> tuple[list[Detection], Detection | None, list[Detection]]:
+        """Refined, verified instances (plain score >= ``s_min``), the best verified hypothesis rejected, and
+        every hypothesis of the first refinement stage (the ambiguity test's rivals)."""
         from mks.geometry.icp import icp
+        from mks.spatial.kdtree import build_tree
 
         model, ms = self.model_, self.match_settings
         if len(poses) == 0:
-            return []
+            return [], None, []
         step = model.step
         eps = ms.inlier_distance * step
         ncos = math.cos(math.radians(ms.normal_tolerance_deg))
-        tree = cKDTree(cloud.dense_points)
+        tree = cloud.dense_tree if cloud.dense_tree is not None else build_tree(cloud.dense_points)
 
         def check(T, level):
             if level == "coarse":
@@ -363,13 +591,15 @@ class PPFDetector:
 
         def refine(T, visible, distance):
             centre = T[:3, :3] @ model.centroid + T[:3, 3]
-            near = tree.query_ball_point(centre, extent + 3 * step)
-            if len(near) < 6:
+            if tree.query_ball_point(centre, extent + 3 * step, return_length=True) < 6:
                 return T
             src = model.points[visible] if visible.sum() >= 6 else model.points
-            res = icp(src, cloud.dense_points[near], target_normals=cloud.dense_normals[near], T_init=T,
+            # The whole dense level is the target, through its one tree: correspondences lie within
+            # ``distance`` of the model anyway.
+            res = icp(src, cloud.dense_points, target_normals=cloud.dense_normals, T_init=T,
                       method="point_to_plane", max_iterations=ms.icp_iterations,
-                      max_correspondence_distance=distance, trim_fraction=1.0, tolerance=1e-3 * step, workers=1)
+                      max_correspondence_distance=distance, trim_fraction=1.0, tolerance=1e-3 * step, workers=1,
+                      tree=tree)
             return res.T_target_source if res.inlier_count >= 6 else T
 
         # Stage 1: every candidate, ICP with a wide correspondence distance, then suppression.
@@ -385,22 +615,57 @@ class PPFDetector:
             T = refine(T, coarse[i].visible, 2.0 * step)
             results.append((T, check(T, "dense"), int(votes[i])))
         if not results:
-            return []
+            return [], None, []
         kept = suppress(np.array([r[1].score for r in results]), [r[1].scene_inliers for r in results],
                         len(cloud.dense_points), max_overlap=ms.max_overlap)
         # Stage 2: the survivors that may pass, ICP at the inlier distance, scored again.
         found = []
+        # The best hypothesis that was verified and rejected: stage-1 scores stand for those not refined again.
+        rejected = max(results, key=lambda r: r[1].score)
+        rejected = Detection(rejected[0], rejected[1].score, rejected[1].inlier_fraction, rejected[2])
+        def visible(T):
+            if vp is None:
+                return np.ones(len(model.points), bool)
+            return visible_mask(transform_points(T, model.points), transform_vectors(T, model.normals), vp, step)
+
+        flips = model_flips(model.dense_points) if ms.flip_check else []
         for i in kept:
             T, ver, v = results[i]
             if ver.score < 0.8 * s_min or len(found) >= k_max:
                 continue
-            T = refine(T, visible_mask(transform_points(T, model.points), transform_vectors(T, model.normals),
-                                       vp, step) if vp is not None else np.ones(len(model.points), bool), eps)
+            T = refine(T, visible(T), eps)
             ver = check(T, "dense")
+            for F in flips:
+                # The flipped pose, refined from far (it may sit a little off), then at the inlier distance.
+                Tf = T @ F
+                Tf = refine(Tf, visible(Tf), 2.0 * step)
+                Tf = refine(Tf, visible(Tf), eps)
+                vf = check(Tf, "dense")
+                if vf.score > ver.score:
+                    T, ver = Tf, vf
             if ver.score >= s_min:
                 found.append(Detection(T, ver.score, ver.inlier_fraction, v))
+            elif ver.score > rejected.score:
+                rejected = Detection(T, ver.score, ver.inlier_fraction, v)
         found.sort(key=lambda d: -d.score)
-        return found[:k_max]
+        tried = [Detection(T, ver.score, ver.inlier_fraction, v) for T, ver, v in results]
+        return found[:k_max], rejected, tried
 
 
-__all__ = ["Detection", "DetectionResult", "MatchSettings", "PPFDetector", "scene_viewpoint"]
+def model_flips(points: np.ndarray) -> list[np.ndarray]:
+    """The three 180-degree rotations about the principal axes of ``points`` (M, 3) through their centroid, as
+    4x4 transforms of the model frame: a pose ``T`` flipped is ``T @ F``."""
+    c = points.mean(axis=0)
+    _, vecs = np.linalg.eigh(np.cov((points - c).T))
+    out = []
+    for k in range(3):
+        a = vecs[:, k]
+        F = np.eye(4)
+        F[:3, :3] = 2.0 * np.outer(a, a) - np.eye(3)  # rotation by pi about a
+        F[:3, 3] = c - F[:3, :3] @ c
+        out.append(F)
+    return out
+
+
+__all__ = ["VERIFY_MODES", "Detection", "DetectionResult", "MatchSettings", "PPFDetector", "model_flips",
+           "scene_viewpoint"]

@@ -3,8 +3,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
-import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -174,7 +174,9 @@ class PPFModel:
         header = {"format": FORMAT, "version": VERSION, "diameter": self.diameter, "coverage": self.coverage,
                   "settings": dataclasses.asdict(self.settings),
                   "distance_step": self.table.distance_step, "distance_bins": self.table.distance_bins}
-        with open(path, "wb") as fh:
+        from mks.io.atomic import atomic_writer
+
+        with atomic_writer(path, force=True) as fh:  # callers check for an existing file; no partial model
             np.savez(fh, header=np.array(json.dumps(header)), points=self.points, normals=self.normals,
                      dense_points=self.dense_points, dense_normals=self.dense_normals,
                      table_keys=self.table.keys, table_offsets=self.table.offsets,
@@ -182,41 +184,117 @@ class PPFModel:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "PPFModel":
-        """Read a model written by :meth:`save`; a file that is not one raises :class:`FormatError`."""
-        path = Path(path)
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                arrays = {k: z[k] for k in z.files}
-        except (zipfile.BadZipFile, ValueError, EOFError) as exc:
-            raise FormatError(path, f"not a saved PPF model ({exc})") from None
-        try:
-            header = json.loads(str(arrays.pop("header")))
-        except (KeyError, json.JSONDecodeError):
-            raise FormatError(path, "not a saved PPF model: no valid header") from None
+        """Read a model written by :meth:`save`; a file that is not one raises :class:`FormatError`.
+
+        Everything the file supplies is checked before use, each failure a :class:`FormatError` naming the file
+        and the field: the header's types and ranges (``diameter``, ``coverage``, ``distance_step``,
+        ``distance_bins``, which must be the one the settings give, so that no crafted bin count can size the
+        table), every array's shape and dtype (declared shapes are checked against :class:`~mks.io.ReadLimits`
+        before they are decompressed), finite points and unit normals, and table references within the points.
+        """
+        from mks.io import check_input_path
+        from mks.io.limits import current_limits, loads_json
+        from mks.io.npz import load_members
+
+        path = check_input_path(path)
+        lim = current_limits()
+        names = {"header", "points", "normals", "dense_points", "dense_normals", "table_keys", "table_offsets",
+                 "table_reference", "table_phi"}
+
+        def check(name, shape, dtype):
+            if name == "header":
+                if shape != () or dtype.kind != "U" or dtype.itemsize > 4 * lim.max_text_bytes:
+                    raise FormatError(path, "PPF model field 'header' must be one JSON string")
+            elif name in ("points", "normals", "dense_points", "dense_normals"):
+                if len(shape) != 2 or shape[1] != 3 or dtype.kind != "f" or shape[0] > lim.max_points:
+                    raise FormatError(path, f"PPF model field {name!r} must be (M, 3) floats with M <= "
+                                      f"{lim.max_points}, got {shape} {dtype}")
+            elif len(shape) != 1 or dtype.kind not in ("f" if name == "table_phi" else "iu"):
+                raise FormatError(path, f"PPF model field {name!r} must be a 1-D "
+                                  f"{'float' if name == 'table_phi' else 'integer'} array, got {shape} {dtype}")
+
+        def load(only):
+            try:
+                return load_members(path, check=check, only=only, what="saved PPF model")
+            except FormatError as exc:
+                raise FormatError(path, f"not a saved PPF model ({str(exc).split(': ', 1)[-1]})") from None
+
+        # The header first: a file that is not a model costs no decompression of its other arrays.
+        arrays = load(lambda name: name == "header")
+        if "header" not in arrays:
+            raise FormatError(path, "not a saved PPF model: no valid header")
+        header = loads_json(str(arrays.pop("header")), path, "PPF model header")
+        if not isinstance(header, dict):
+            raise FormatError(path, "not a saved PPF model: no valid header")
         if header.get("format") != FORMAT:
-            raise FormatError(path, f"not a saved PPF model (format {header.get('format')!r})")
+            raise FormatError(path, f"not a saved PPF model (format {header.get('format')!r:.60})")
         if header.get("version") != VERSION:
-            raise FormatError(path, f"PPF model version {header.get('version')} is not supported (need {VERSION})")
-        need = ["points", "normals", "dense_points", "dense_normals", "table_keys", "table_offsets",
-                "table_reference", "table_phi"]
-        missing = [k for k in need if k not in arrays]
+            raise FormatError(path, f"PPF model version {header.get('version')!r:.40} is not supported "
+                              f"(need {VERSION})")
+        arrays = load(lambda name: name in names and name != "header")
+        missing = sorted(names - {"header"} - set(arrays))
         if missing:
             raise FormatError(path, f"PPF model lacks array(s) {missing}")
+
+        def number(key, *, low=0.0, low_open=True, high=math.inf, default=None):
+            v = header.get(key, default)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
+                    or not (v > low if low_open else v >= low) or v > high:
+                raise FormatError(path, f"PPF model field {key!r} must be a finite number "
+                                  f"{'>' if low_open else '>='} {low:g}{f' and <= {high:g}' if high < math.inf else ''}"
+                                  f", got {v!r:.40}")
+            return float(v)
+
+        diameter = number("diameter")
+        coverage = number("coverage", low=0.0, low_open=False, high=1.0, default=1.0)
+        distance_step = number("distance_step")
+        st = header.get("settings")
+        if not isinstance(st, dict):
+            raise FormatError(path, "PPF model field 'settings' must be an object")
+        fields = {f.name for f in dataclasses.fields(ModelSettings)}
+        unknown = sorted(set(st) - fields)
+        if unknown:
+            raise FormatError(path, f"PPF model field 'settings' has unknown key(s) {unknown}")
+        bad = [k for k, v in st.items() if isinstance(v, bool) or not isinstance(v, (int, float))]
+        if bad:
+            raise FormatError(path, f"PPF model field 'settings.{bad[0]}' must be a number, got {st[bad[0]]!r:.40}")
         try:
-            settings = ModelSettings(**header["settings"])
-            table = PairTable(arrays["table_keys"], arrays["table_offsets"], arrays["table_reference"],
-                              arrays["table_phi"], float(header["distance_step"]), int(header["distance_bins"]),
-                              settings.angle_bins)
-        except (KeyError, TypeError, InputError, ConfigError) as exc:
-            raise FormatError(path, f"PPF model header or table is invalid: {exc}") from None
+            settings = ModelSettings(**st)
+        except (ConfigError, TypeError, ValueError) as exc:
+            raise FormatError(path, f"PPF model field 'settings': {exc}") from None
+        bins = header.get("distance_bins")
+        want = int(np.floor(1.0 / settings.sampling_step)) + 1
+        if isinstance(bins, bool) or not isinstance(bins, int) or bins != want:
+            raise FormatError(path, f"PPF model field 'distance_bins' must be {want} (from sampling_step "
+                              f"{settings.sampling_step:g}), got {bins!r:.40}")
         pts = arrays["points"]
-        if pts.ndim != 2 or pts.shape[1] != 3 or arrays["normals"].shape != pts.shape:
-            raise FormatError(path, "PPF model points and normals must have the same shape (M, 3)")
-        if len(table.reference) and int(table.reference.max()) >= len(pts):
-            raise FormatError(path, "PPF model table refers to points that are not stored")
+        if arrays["normals"].shape != pts.shape or arrays["dense_normals"].shape != arrays["dense_points"].shape:
+            raise FormatError(path, "PPF model fields 'points'/'normals' (and 'dense_points'/'dense_normals') "
+                              "must have the same shape (M, 3)")
+        if len(pts) == 0 or len(arrays["dense_points"]) == 0:
+            raise FormatError(path, "PPF model field 'points' (or 'dense_points') is empty")
+        for key in ("points", "normals", "dense_points", "dense_normals"):
+            if not np.all(np.isfinite(arrays[key])):
+                raise FormatError(path, f"PPF model field {key!r} holds NaN or inf")
+        for key in ("normals", "dense_normals"):
+            norm = np.linalg.norm(arrays[key], axis=1)
+            if np.any(np.abs(norm - 1.0) > 1e-3):
+                raise FormatError(path, f"PPF model field {key!r} must hold unit vectors")
+        ref = arrays["table_reference"]
+        if ref.size and (int(ref.min()) < 0 or int(ref.max()) >= len(pts)):
+            raise FormatError(path, f"PPF model field 'table_reference' must index the {len(pts)} stored points, "
+                              f"got values {int(ref.min())}..{int(ref.max())}")
+        phi = arrays["table_phi"]
+        if phi.size and (not np.all(np.isfinite(phi)) or np.abs(phi).max() > np.pi + 1e-5):
+            raise FormatError(path, "PPF model field 'table_phi' must hold finite angles in [-pi, pi]")
+        try:
+            table = PairTable(arrays["table_keys"], arrays["table_offsets"], ref, phi, distance_step, bins,
+                              settings.angle_bins)
+        except (TypeError, ValueError, InputError, ConfigError) as exc:
+            raise FormatError(path, f"PPF model table is invalid: {exc}") from None
         return cls(pts.astype(np.float64), arrays["normals"].astype(np.float64),
                    arrays["dense_points"].astype(np.float64), arrays["dense_normals"].astype(np.float64),
-                   float(header["diameter"]), float(header.get("coverage", 1.0)), table, settings)
+                   diameter, coverage, table, settings)
 
 
 def _sample_mesh(mesh, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -239,12 +317,17 @@ def is_saved_model(path: str | os.PathLike) -> bool:
     p = Path(path)
     if not p.is_file() or p.suffix.lower() != ".npz":
         return False
+    from mks.errors import MksError
+    from mks.io.limits import loads_json
+    from mks.io.npz import load_members
+
     try:
-        with np.load(p, allow_pickle=False) as z:
-            if "header" not in z.files:
-                return False
-            return json.loads(str(z["header"])).get("format") == FORMAT
-    except (zipfile.BadZipFile, ValueError, EOFError, OSError, json.JSONDecodeError, AttributeError):
+        got = load_members(p, only=lambda name: name == "header")
+        if "header" not in got or got["header"].shape != () or got["header"].dtype.kind != "U":
+            return False
+        head = loads_json(str(got["header"]), p, "PPF model header")
+        return isinstance(head, dict) and head.get("format") == FORMAT
+    except (MksError, OSError):
         return False
 
 

@@ -12,13 +12,105 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from mks.errors import InputError
+from mks.spatial.kdtree import build_tree, check_tree
 from mks.transform import transform_points, transform_vectors
+from mks.validation import as_points, check_positive
+
+#: Defaults of :class:`OcclusionScorer` (metres, radians); :class:`~mks.models.ppf.MatchSettings` holds the
+#: detector's own.
+DEPTH_MARGIN = 0.02
+ANGULAR_RADIUS = float(np.radians(0.25))
+
+
+class OcclusionScorer:
+    """Occlusion-aware scores of pose hypotheses against one scene seen from one viewpoint.
+
+    The two k-d trees the test needs (scene points, and their directions from the sensor) are built once here
+    and serve every hypothesis.
+
+    Parameters
+    ----------
+    scene_points : Frame or array_like, shape (N, 3)
+        The whole scene (not only the candidate cluster), in the scene frame, metres. NaN policy: rows holding
+        NaN or inf are dropped; none left is an :class:`~mks.errors.InputError`.
+    viewpoint : array_like, shape (3,)
+        Sensor position in the scene frame.
+    depth_margin : float
+        Metres by which a scene point on the same ray must be nearer (occluder) or farther (violation).
+    angular_radius : float
+        Radians: the scene point nearest in direction to a model point's ray stands for that ray when it lies
+        within this angle (a few times the sensors' angular sampling); farther, the ray is unobserved.
+    tree : scipy.spatial.cKDTree, optional
+        Prebuilt index over the finite rows of ``scene_points``, in order; built here when None.
+    """
+
+    def __init__(self, scene_points, viewpoint, *, depth_margin: float = DEPTH_MARGIN,
+                 angular_radius: float = ANGULAR_RADIUS, tree: cKDTree | None = None):
+        vp = np.asarray(viewpoint, dtype=np.float64).reshape(-1)
+        if vp.shape != (3,) or not np.isfinite(vp).all():
+            raise InputError(f"viewpoint must be 3 finite numbers, got {viewpoint!r}")
+        sp = as_points(scene_points, nan="drop", dim=None, name="scene_points")
+        if sp.shape[1] != 3 or len(sp) == 0:
+            raise InputError(f"occlusion_aware_score needs a non-empty (N, 3) scene, got {sp.shape}")
+        self.viewpoint = vp
+        self.depth_margin = check_positive(depth_margin, "depth_margin", allow_zero=True)
+        self.angular_radius = check_positive(angular_radius, "angular_radius")
+        self.points = sp
+        self.tree = build_tree(sp) if tree is None else check_tree(tree, len(sp))
+        rel = sp - vp
+        self._range = np.linalg.norm(rel, axis=1)
+        # Directions as points on the unit sphere: chord length ~ angle.
+        self._ray_tree = build_tree(rel / self._range[:, None])
+
+    def score(self, T_scene_model: np.ndarray, model_points: np.ndarray, model_normals: np.ndarray, *,
+              inlier_distance: float) -> dict:
+        """Score a pose by the model points the scene explains, among those the sensor could have seen.
+
+        Parameters
+        ----------
+        T_scene_model : ndarray, shape (4, 4)
+            Hypothesized pose, ``p_scene = T_scene_model @ p_model``.
+        model_points, model_normals : ndarray, shape (M, 3)
+            Dense model samples and their outward normals, model frame, metres.
+        inlier_distance : float
+            A model point is explained by a scene point within this distance, metres.
+
+        Returns
+        -------
+        dict
+            ``score`` (explained / counted), ``counted``, ``explained``, ``facing``, ``occluded``,
+            ``violations``.
+        """
+        vp, sp = self.viewpoint, self.points
+        mp = transform_points(T_scene_model, np.asarray(model_points, dtype=np.float64))
+        mn = transform_vectors(T_scene_model, np.asarray(model_normals, dtype=np.float64))
+        to_vp = vp - mp
+        rng_m = np.linalg.norm(to_vp, axis=1)
+        facing = np.einsum("ij,ij->i", mn, to_vp) > 0  # back faces cannot be seen
+        # The scene point nearest in direction to each model point's ray.
+        dist, j = self._ray_tree.query(-to_vp / rng_m[:, None], distance_upper_bound=self.angular_radius)
+        observed = facing & np.isfinite(dist)
+        r_scene = np.where(observed, self._range[np.minimum(j, len(sp) - 1)], np.nan)
+        with np.errstate(invalid="ignore"):
+            occluded = observed & (r_scene < rng_m - self.depth_margin)
+            violation = observed & (r_scene > rng_m + self.depth_margin)
+        counted = facing & ~occluded
+        d, _ = self.tree.query(mp[counted], distance_upper_bound=inlier_distance)
+        # A point is explained by a scene point near it, unless the sensor saw through it along its own ray.
+        explained = int((np.isfinite(d) & ~violation[counted]).sum())
+        n = int(counted.sum())
+        return {"score": explained / n if n else 0.0, "counted": n, "explained": explained,
+                "facing": int(facing.sum()), "occluded": int(occluded.sum()),
+                "violations": int((violation & counted).sum())}
 
 
 def occlusion_aware_score(T_scene_model: np.ndarray, model_points: np.ndarray, model_normals: np.ndarray,
                           scene_points: np.ndarray, viewpoint: np.ndarray, *, inlier_distance: float,
-                          depth_margin: float = 0.02, angular_radius: float = np.radians(0.25)) -> dict:
-    """Score a pose by the model points the scene explains, among those it could have seen.
+                          depth_margin: float = DEPTH_MARGIN, angular_radius: float = ANGULAR_RADIUS,
+                          tree: cKDTree | None = None) -> dict:
+    """Score one pose by the model points the scene explains, among those it could have seen.
+
+    A one-shot :class:`OcclusionScorer`; to score several poses against one scene, make the scorer once.
 
     Parameters
     ----------
@@ -27,45 +119,19 @@ def occlusion_aware_score(T_scene_model: np.ndarray, model_points: np.ndarray, m
     model_points, model_normals : ndarray, shape (M, 3)
         Dense model samples and their outward normals, model frame, metres.
     scene_points : ndarray, shape (N, 3)
-        The whole scene (not only the candidate cluster), in the scene frame; NaN rows are ignored.
+        The whole scene (not only the candidate cluster), in the scene frame; NaN rows are dropped.
     viewpoint : ndarray, shape (3,)
         Sensor position in the scene frame.
     inlier_distance : float
         A model point is explained by a scene point within this distance, metres.
-    depth_margin : float
-        Metres by which a scene point on the same ray must be nearer (occluder) or farther (violation).
-    angular_radius : float
-        Radians: the scene point nearest in direction to a model point's ray stands for that ray when it lies
-        within this angle (a few times the sensors' angular sampling); farther, the ray is unobserved.
+    depth_margin, angular_radius, tree
+        As in :class:`OcclusionScorer`.
 
     Returns
     -------
     dict
-        ``score`` (explained / counted), ``counted``, ``explained``, ``occluded``, ``violations``.
+        ``score`` (explained / counted), ``counted``, ``explained``, ``facing``, ``occluded``, ``violations``.
     """
-    vp = np.asarray(viewpoint, dtype=np.float64).reshape(3)
-    sp = np.asarray(scene_points, dtype=np.float64)
-    sp = sp[np.isfinite(sp).all(axis=1)]
-    if sp.ndim != 2 or sp.shape[1] != 3 or len(sp) == 0:
-        raise InputError(f"occlusion_aware_score needs a non-empty (N, 3) scene, got {sp.shape}")
-    mp = transform_points(T_scene_model, np.asarray(model_points, dtype=np.float64))
-    mn = transform_vectors(T_scene_model, np.asarray(model_normals, dtype=np.float64))
-    to_vp = vp - mp
-    rng_m = np.linalg.norm(to_vp, axis=1)
-    facing = np.einsum("ij,ij->i", mn, to_vp) > 0  # back faces cannot be seen
-    rel = sp - vp
-    rng_s = np.linalg.norm(rel, axis=1)
-    # The scene point nearest in direction to each model point's ray (chord length ~ angle on the unit sphere).
-    dist, j = cKDTree(rel / rng_s[:, None]).query(-to_vp / rng_m[:, None], distance_upper_bound=angular_radius)
-    observed = facing & np.isfinite(dist)
-    r_scene = np.where(observed, rng_s[np.minimum(j, len(sp) - 1)], np.nan)
-    with np.errstate(invalid="ignore"):
-        occluded = observed & (r_scene < rng_m - depth_margin)
-        violation = observed & (r_scene > rng_m + depth_margin)
-    counted = facing & ~occluded
-    d, _ = cKDTree(sp).query(mp[counted], distance_upper_bound=inlier_distance)
-    # A point is explained by a scene point near it, unless the sensor saw through it along its own ray.
-    explained = int((np.isfinite(d) & ~violation[counted]).sum())
-    n = int(counted.sum())
-    return {"score": explained / n if n else 0.0, "counted": n, "explained": explained, "facing": int(facing.sum()),
-            "occluded": int(occluded.sum()), "violations": int((violation & counted).sum())}
+    scorer = OcclusionScorer(scene_points, viewpoint, depth_margin=depth_margin, angular_radius=angular_radius,
+                             tree=tree)
+    return scorer.score(T_scene_model, model_points, model_normals, inlier_distance=inlier_distance)

@@ -1,11 +1,11 @@
-"""A simulated top-down camera over a flat scene of 2-D shapes: the MKS paper's scene 1 (its Fig. 10).
+"""A flat scene of 2-D shapes seen by a top-down camera: the MKS paper's scene 1 (its Fig. 10).
 
 The paper's first examples run two logical sensors, a "circle detector" and a "corners holes detector", on a
-camera image of flat parts lying on a table. This driver renders such an image: discs and regular polygons with
+camera image of flat parts lying on a table. :func:`render` draws such an image: discs and regular polygons with
 circular holes, seen by an orthographic camera looking straight down, with Gaussian pixel noise. Positions and
 sizes are in scene units (the paper's image coordinates); the camera samples them at ``pixel_size`` scene units
-per pixel. The image frame is organized, with the field ``intensity``; ``meta`` carries ``pixel_size`` and
-``origin``, so that detectors can report scene coordinates.
+per pixel. The kernel's ``scene2d`` driver (:mod:`mks.sensors.drivers.scene2d`) delivers the images as organized
+frames with the field ``intensity``.
 """
 from __future__ import annotations
 
@@ -17,9 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from mks.errors import ConfigError, FormatError
-from mks.frame import Frame
 from mks.schema import FieldSchema
-from mks.sensors.physical import Acquisition, Driver, DriverType, register_driver
 
 SHAPE_KINDS = ("disc", "polygon")
 INTENSITY = FieldSchema("intensity", "float32", valid_min=0.0, valid_max=1.0)
@@ -118,6 +116,11 @@ def render(shapes: Sequence[Shape2D], *, width: int, height: int, pixel_size: fl
            origin: tuple[float, float] = (0.0, 0.0), background: float = 0.1, foreground: float = 0.9,
            noise: float = 0.0, rng: np.random.Generator | None = None) -> np.ndarray:
     """Render shapes into an image of shape (height, width), float32 in [0, 1], sampling each pixel's centre."""
+    from mks.io.limits import current_limits
+
+    if int(width) * int(height) > current_limits().max_image_pixels:  # before 4 bytes a pixel are taken
+        raise ConfigError(f"image of {width} x {height} pixels is larger than the limit "
+                          f"{current_limits().max_image_pixels} (ReadLimits.max_image_pixels)")
     img = np.full((height, width), background, dtype=np.float32)
     for s in shapes:
         reach = s.size + 1.0
@@ -135,72 +138,3 @@ def render(shapes: Sequence[Shape2D], *, width: int, height: int, pixel_size: fl
         rng = np.random.default_rng(0) if rng is None else rng
         img += rng.normal(0.0, noise, img.shape).astype(np.float32)
     return np.clip(img, 0.0, 1.0)
-
-
-@dataclasses.dataclass(frozen=True)
-class Scene2DSettings:
-    """Settings of the ``scene2d`` driver.
-
-    Parameters
-    ----------
-    scene : str
-        A 2-D scene file (``[[objects]]`` tables), relative to the spec; or give ``objects`` inline.
-    objects : tuple of tables
-        Inline shapes, as :class:`Shape2D` keys.
-    width, height : int
-        Image size, pixels.
-    pixel_size : float
-        Scene units per pixel.
-    origin : (float, float)
-        Scene coordinates of the image's top-left corner.
-    noise : float
-        Standard deviation of Gaussian pixel noise (intensity in [0, 1]); each frame draws new noise.
-    seed : int
-        Seed of the noise.
-    """
-
-    scene: str = ""
-    objects: tuple[dict, ...] = ()
-    width: int = 1024
-    height: int = 1024
-    pixel_size: float = 0.5
-    origin: tuple[float, float] = (0.0, 0.0)
-    noise: float = 0.02
-    seed: int = 0
-
-    def __post_init__(self):
-        if self.width < 1 or self.height < 1:
-            raise ValueError(f"image size must be positive, got {self.width} x {self.height}")
-        if not self.pixel_size > 0:
-            raise ValueError(f"pixel_size must be > 0, got {self.pixel_size}")
-        if self.noise < 0:
-            raise ValueError(f"noise must be >= 0, got {self.noise}")
-
-
-class Scene2DCamera(Driver):
-    """Renders a :class:`Shape2D` scene; frame k has its own noise (seeded by ``seed`` and k)."""
-
-    def __init__(self, shapes: Sequence[Shape2D], settings: Scene2DSettings):
-        self.shapes = list(shapes)
-        self.settings = settings
-
-    def read(self, acq: Acquisition) -> Frame:
-        s = self.settings
-        img = render(self.shapes, width=s.width, height=s.height, pixel_size=s.pixel_size, origin=s.origin,
-                     noise=s.noise, rng=np.random.default_rng((s.seed, acq.index)))
-        return Frame({"intensity": img.reshape(-1)}, schema=[INTENSITY], shape=img.shape,
-                     meta={"pixel_size": s.pixel_size, "origin": tuple(s.origin)})
-
-    def describe(self) -> str:
-        s = self.settings
-        return f"2-D scene camera, {len(self.shapes)} objects, {s.width}x{s.height} px"
-
-
-def _factory(s: Scene2DSettings, base: Path) -> Driver:
-    if bool(s.scene) == bool(s.objects):
-        raise ConfigError("give exactly one of 'scene' (a file) and 'objects' (inline tables)")
-    shapes = load_shapes(base / s.scene) if s.scene else shapes_from_tables(s.objects, where="objects")
-    return Scene2DCamera(shapes, s)
-
-
-register_driver(DriverType("scene2d", _factory, Scene2DSettings, "top-down camera over a flat 2-D scene"))

@@ -1,4 +1,4 @@
-"""Programs that wrap the algorithms of the lower layers (geometry, models).
+"""Programs that wrap the algorithms of the lower layers (geometry, models), published as :data:`PROGRAMS`.
 
 Each imports its algorithm when it runs and declares the module in ``needs``, so the kernel loads without it and
 ``mks sensors --programs`` shows what is missing. The programs add no algorithm of their own: they map a frame
@@ -7,11 +7,18 @@ and a settings object onto the layer's function and name the output vector.
 from __future__ import annotations
 
 import dataclasses
+import functools
+
 import numpy as np
 
+from mks.config import derived_settings
 from mks.errors import InputError
 from mks.schema import NORMALS, XYZ, FieldSchema, Schema, STANDARD_FIELDS
-from mks.sensors.programs import adds_fields, program, same_as_input
+from mks.sensors.program_type import ProgramSet, adds_fields, same_as_input
+
+#: The programs of this module.
+PROGRAMS = ProgramSet()
+program = PROGRAMS.program
 
 _NORMAL_FIELDS = tuple(STANDARD_FIELDS[n] for n in NORMALS + ("curvature",))
 SURFACE = FieldSchema("surface", "int8", valid_min=-1, valid_max=1)
@@ -131,26 +138,20 @@ def _planar_regions(fr, s: SurfaceSettings) -> np.ndarray:
     return planar
 
 
-@dataclasses.dataclass(frozen=True)
-class ClusterSettings:
-    """Settings of ``euclidean_clusters`` (see :func:`mks.geometry.clustering.euclidean_clusters`).
+@functools.cache
+def cluster_settings() -> type:
+    """Settings of ``euclidean_clusters``: ``tolerance`` (metres, the largest gap inside a cluster), ``min_size``
+    and ``max_size`` (clusters outside get segment -1), with the defaults of
+    :class:`mks.geometry.clustering.EuclideanClustering` (derived on first use, which imports the algorithm)."""
+    from mks.geometry.clustering import EuclideanClustering
 
-    Parameters
-    ----------
-    tolerance : float
-        Largest gap between two points of one cluster, metres.
-    min_size, max_size : int
-        Clusters outside this size range get segment -1.
-    """
-
-    tolerance: float = 0.02
-    min_size: int = 1
-    max_size: int | None = None
+    return derived_settings("ClusterSettings", EuclideanClustering, ("tolerance", "min_size", "max_size"),
+                            doc=cluster_settings.__doc__, module=__name__)
 
 
-@program("euclidean_clusters", settings=ClusterSettings, requires={"input": XYZ}, output=adds_fields(SEGMENT),
+@program("euclidean_clusters", settings=cluster_settings, requires={"input": XYZ}, output=adds_fields(SEGMENT),
          needs=("mks.geometry.clustering",))
-def _clusters(inputs, s: ClusterSettings, ctx):
+def _clusters(inputs, s, ctx):
     """Euclidean clustering into the ``segment`` field (-1 = none)."""
     from mks.geometry.clustering import euclidean_clusters
 
@@ -175,21 +176,18 @@ class ClassifySettings:
     min_points: int = 10
 
 
-_CLASSIFIERS: dict[tuple[str, int], object] = {}
-
-
 @program("classify_segments", settings=ClassifySettings, requires={"input": XYZ + ("segment",)},
          output=adds_fields(CLASS, CONFIDENCE), needs=("mks.models.classifier",))
 def _classify(inputs, s: ClassifySettings, ctx):
     """Classify each segment's shape; adds ``class`` (index into the classifier's classes) and ``confidence``."""
     from mks.models.classifier import classify_segments, load_model
 
-    path = ctx.base_dir / s.model
-    key = (str(path.resolve()), path.stat().st_mtime_ns)
-    if key not in _CLASSIFIERS:
-        _CLASSIFIERS.clear()
-        _CLASSIFIERS[key] = load_model(path)
-    res = classify_segments(inputs["input"], _CLASSIFIERS[key], min_points=s.min_points)
+    from mks.paths import resolve_inside
+
+    path = resolve_inside(s.model, base=ctx.base_dir, key="model")
+    key = (str(path.resolve()), path.stat().st_mtime_ns)  # a rewritten model file is a different model
+    model = load_model(path) if ctx.cache is None else ctx.cache.get("classifier", key, lambda: load_model(path))
+    res = classify_segments(inputs["input"], model, min_points=s.min_points)
     return inputs["input"].with_fields({"class": res["point_class"], "confidence": res["point_confidence"]},
                                        schema=[CLASS, CONFIDENCE])
 
@@ -247,9 +245,10 @@ def _voxel(inputs, s: VoxelSettings, ctx):
     return voxel_down_sample(inputs["input"], s.voxel_size, mode=s.mode)[0]
 
 
-@dataclasses.dataclass(frozen=True)
-class TabletopObjectSettings:
-    """Settings of ``tabletop_objects`` (see :func:`mks.geometry.tabletop.segment_tabletop`).
+@functools.cache
+def tabletop_object_settings() -> type:
+    """Settings of ``tabletop_objects`` (see :func:`mks.geometry.tabletop.segment_tabletop`), with the defaults of
+    :class:`~mks.geometry.tabletop.TabletopSettings` and :class:`~mks.geometry.planes.PlaneSettings`.
 
     Parameters
     ----------
@@ -261,33 +260,36 @@ class TabletopObjectSettings:
         Smaller clusters are dropped.
     concave_threshold : float, optional
         Concave creases below this convexity cut objects apart; None keeps touching objects together.
-    keep_organized : bool
-        Keep an organized frame's layout (other pixels get NaN locations and segment -1) instead of selecting the
-        object points.
-    max_planes, min_plane_inliers : int
-        At most this many planes are extracted, each with at least this many points (support planes are the large
-        ones: a scene with only a floor and a table needs few).
     stack_height : float
         Metres above a support plane from which a parallel object face counts as a stack plane that cuts what
         stands on it from what carries it (see :mod:`mks.geometry.tabletop`); a large value disables the cut.
+    max_planes, min_plane_inliers : int
+        At most this many planes are extracted (``PlaneSettings.max_planes``), each with at least this many points
+        (``PlaneSettings.min_inliers``); support planes are the large ones.
+    keep_organized : bool
+        Keep an organized frame's layout (other pixels get NaN locations and segment -1) instead of selecting the
+        object points (default True).
+    join_pieces : bool
+        Join the clusters that are pieces of one object and drop flat leftovers of the support planes
+        (:class:`~mks.geometry.joining.JoinSettings` defaults; default False).
     """
+    from mks.geometry.planes import PlaneSettings
+    from mks.geometry.tabletop import TabletopSettings
 
-    min_height: float = 0.01
-    max_height: float = 1.0
-    cluster_tolerance: float = 0.01
-    min_cluster_size: int = 300
-    concave_threshold: float | None = None
-    keep_organized: bool = True
-    max_planes: int = 50
-    min_plane_inliers: int = 1000
-    stack_height: float = 0.02
+    return derived_settings(
+        "TabletopObjectSettings", TabletopSettings,
+        ("min_height", "max_height", "cluster_tolerance", "min_cluster_size", "concave_threshold", "stack_height"),
+        also=[(PlaneSettings, ("max_planes", ("min_plane_inliers", "min_inliers")))],
+        own=[("keep_organized", bool, True), ("join_pieces", bool, False)], doc=tabletop_object_settings.__doc__,
+        module=__name__)
 
 
-@program("tabletop_objects", settings=TabletopObjectSettings, requires={"input": XYZ},
+@program("tabletop_objects", settings=tabletop_object_settings, requires={"input": XYZ},
          output=adds_fields(SEGMENT), needs=("mks.geometry.tabletop",))
-def _tabletop(inputs, s: TabletopObjectSettings, ctx):
+def _tabletop(inputs, s, ctx):
     """The objects standing on the support planes (the planes removed), each a ``segment`` from 0."""
     from mks.geometry.planes import PlaneSettings
+    from mks.geometry.joining import JoinSettings
     from mks.geometry.tabletop import TabletopSettings, segment_tabletop
 
     fr = inputs["input"]
@@ -296,7 +298,8 @@ def _tabletop(inputs, s: TabletopObjectSettings, ctx):
                                                 min_height=s.min_height, max_height=s.max_height,
                                                 cluster_tolerance=s.cluster_tolerance,
                                                 min_cluster_size=s.min_cluster_size,
-                                                concave_threshold=s.concave_threshold))
+                                                concave_threshold=s.concave_threshold,
+                                                joining=JoinSettings() if s.join_pieces else None))
     clusters = [g.id for g in seg.segments if g.kind == "cluster"]
     if not clusters:
         raise InputError("tabletop_objects: no object stands on a support plane")

@@ -1,8 +1,8 @@
-"""The built-in programs of the registry.
+"""The kernel's own programs: pass-through, base frame, fusion, projection, edges and field selection.
 
-The kernel's own programs (pass-through, base frame, fusion, projection, edges, field selection) live here;
-programs that wrap the algorithms of the lower layers (geometry, models) import them when they run, so the
-kernel loads even where a layer is missing, and ``mks sensors`` reports those programs as unavailable.
+Published as :data:`PROGRAMS` under the entry-point group ``mks.programs``; the programs that wrap the
+algorithms of the lower layers are in :mod:`mks.sensors.programs.wrappers` and
+:mod:`mks.sensors.programs.detect2d`.
 """
 from __future__ import annotations
 
@@ -14,12 +14,11 @@ from mks.errors import SchemaError
 from mks.frame import Frame
 from mks.schema import XYZ, FieldSchema, Schema
 from mks.sensors import fusion
-from mks.sensors.programs import (
-    EVERY_INPUT,
-    adds_fields,
-    program,
-    same_as_input,
-)
+from mks.sensors.program_type import EVERY_INPUT, ProgramSet, adds_fields, same_as_input
+
+#: The programs of this module, in the order of the listings.
+PROGRAMS = ProgramSet()
+program = PROGRAMS.program
 
 
 @program("passthrough", output=same_as_input())
@@ -148,8 +147,3 @@ def _select(inputs, settings, ctx):
     fr: Frame = inputs["input"]
     drop = [n for n in fr.names if n not in settings.fields]
     return fr.without_fields(*drop) if drop else fr
-
-
-# The 2-D detectors of the paper's scene 1 and the wrappers of the lower layers register on import.
-from mks.sensors import detect2d as _detect2d  # noqa: E402,F401
-from mks.sensors import wrappers as _wrappers  # noqa: E402,F401

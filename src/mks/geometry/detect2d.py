@@ -1,4 +1,4 @@
-"""Feature detectors on 2-D images: the MKS paper's "circle detector" and "corners holes detector".
+"""Parts of a 2-D image and their corners, holes and circles: the algorithm of the MKS paper's detectors.
 
 Both find the parts of a thresholded image by connected-component labelling (``scipy.ndimage.label``) and
 describe each by region properties:
@@ -11,29 +11,17 @@ describe each by region properties:
 - its circle radius: the radius of its outline if that has no corner, else of its largest hole without a
   corner, else 0 (radius from area, sqrt(A / π)).
 
-Rows come in the paper's object order: by centroid row, then column. The ``object`` field numbers them from 1.
+Regions come in the paper's object order: by centroid row, then column. The kernel's programs
+``detect_circles`` and ``detect_corners_holes`` (:mod:`mks.sensors.programs.detect2d`) deliver them as frames.
 """
 from __future__ import annotations
 
 import dataclasses
 
 import numpy as np
-from scipy import ndimage, signal
 
 from mks.errors import InputError
 from mks.frame import Frame
-from mks.schema import FieldSchema, Schema
-from mks.sensors.programs import program
-
-OBJECT = FieldSchema("object", "int32", valid_min=-1)
-X_PX = FieldSchema("x", "float32", unit="px")
-Y_PX = FieldSchema("y", "float32", unit="px")
-RADIUS = FieldSchema("radius", "float32", valid_min=0.0)
-CORNERS = FieldSchema("corners", "int32", valid_min=0)
-HOLES = FieldSchema("holes", "int32", valid_min=0)
-CIRCLE_VECTOR = Schema([OBJECT, X_PX, Y_PX, RADIUS])
-CORNERS_HOLES_VECTOR = Schema([OBJECT, X_PX, Y_PX, CORNERS, HOLES])
-
 
 @dataclasses.dataclass(frozen=True)
 class RegionSettings:
@@ -94,6 +82,8 @@ class Region:
 
 def count_corners(mask: np.ndarray, settings: RegionSettings) -> tuple[int, float]:
     """Corners of a filled, hole-free blob (bool image) and its area radius sqrt(A / π), pixels."""
+    from scipy import ndimage, signal  # here, not at import: specs name this module's settings
+
     area = int(mask.sum())
     rows, cols = np.nonzero(mask)
     cr, cc = rows.mean(), cols.mean()
@@ -124,6 +114,8 @@ def count_corners(mask: np.ndarray, settings: RegionSettings) -> tuple[int, floa
 
 def find_regions(image: np.ndarray, settings: RegionSettings = RegionSettings()) -> list[Region]:
     """The parts of an image, in the paper's order (centroid row, then column)."""
+    from scipy import ndimage
+
     img = np.asarray(image)
     if img.ndim != 2:
         raise InputError(f"expected an image of shape (height, width), got {img.shape}")
@@ -155,7 +147,9 @@ def find_regions(image: np.ndarray, settings: RegionSettings = RegionSettings())
     return out
 
 
-def _scene_coords(frame: Frame, regions: list[Region]) -> tuple[np.ndarray, np.ndarray, float]:
+def scene_coords(frame: Frame, regions: list[Region]) -> tuple[np.ndarray, np.ndarray, float]:
+    """Centroids of ``regions`` in scene units, through the image's ``meta`` ``pixel_size`` and ``origin``:
+    ``x, y`` (float32 arrays) and the pixel size."""
     ps = float(frame.meta.get("pixel_size", 1.0))
     ox, oy = frame.meta.get("origin", (0.0, 0.0))
     x = np.array([ox + (g.col + 0.5) * ps for g in regions], dtype=np.float32)
@@ -163,38 +157,14 @@ def _scene_coords(frame: Frame, regions: list[Region]) -> tuple[np.ndarray, np.n
     return x, y, ps
 
 
-def _regions_of(frame: Frame, settings: RegionSettings) -> list[Region]:
+def regions_of(frame: Frame, settings: RegionSettings) -> list[Region]:
+    """:func:`find_regions` on the field ``settings.field`` of an organized image frame.
+
+    Raises
+    ------
+    InputError
+        If the frame is not organized.
+    """
     if not frame.is_organized:
         raise InputError("the detector needs an organized camera image")
     return find_regions(frame.image(settings.field), settings)
-
-
-def _vector(img: Frame, vector: Schema, columns: dict, ctx) -> Frame:
-    """A detector's output frame: one row per part, ``object`` numbered from 1, then ``columns``."""
-    n = len(next(iter(columns.values()))) if columns else 0
-    fields = {"object": np.arange(1, n + 1, dtype=np.int32)}
-    fields.update({k: np.asarray(v, dtype=vector[k].np_dtype) for k, v in columns.items()})
-    return Frame(fields, schema=list(vector.values()), frame_id=img.frame_id, stamp=img.stamp,
-                 meta={"sensor": ctx.sensor})
-
-
-@program("detect_circles", settings=RegionSettings, requires=lambda s: {"input": (s.field,)},
-         output=lambda schemas, s: CIRCLE_VECTOR)
-def detect_circles(inputs, settings: RegionSettings, ctx) -> Frame:
-    """The paper's "circle detector": (object, x, y, radius) per part; radius 0 when it shows no circle."""
-    img = inputs["input"]
-    regions = _regions_of(img, settings)
-    x, y, ps = _scene_coords(img, regions)
-    radius = [g.circle_radius * ps / settings.radius_unit for g in regions]
-    return _vector(img, CIRCLE_VECTOR, {"x": x, "y": y, "radius": radius}, ctx)
-
-
-@program("detect_corners_holes", settings=RegionSettings, requires=lambda s: {"input": (s.field,)},
-         output=lambda schemas, s: CORNERS_HOLES_VECTOR)
-def detect_corners_holes(inputs, settings: RegionSettings, ctx) -> Frame:
-    """The paper's "corners holes detector": (object, x, y, corners, holes) per part."""
-    img = inputs["input"]
-    regions = _regions_of(img, settings)
-    x, y, _ = _scene_coords(img, regions)
-    return _vector(img, CORNERS_HOLES_VECTOR, {"x": x, "y": y, "corners": [g.corners for g in regions],
-                                              "holes": [g.holes for g in regions]}, ctx)

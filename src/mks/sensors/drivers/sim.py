@@ -4,7 +4,8 @@ The sensor sees a simulated scene from its pose on the robot (``T_world_sensor =
 It aims: a request's region of interest goes to the simulator, which casts only the rays through it, so the
 points acquired (``meta["rays_cast"]``) drop. Pinhole cameras also honour a request's resolution. Frames come in
 the ``world`` frame with the sensor pose as ``T_frame_sensor`` and the ground-truth fields ``object`` and
-``class``.
+``class``. Sensors of one kernel that look at one scene share it (and its ray-casting structures) through the
+kernel's cache; :mod:`mks.sim` is imported only when a sim driver is built.
 """
 from __future__ import annotations
 
@@ -13,21 +14,24 @@ from pathlib import Path
 
 from mks.errors import ConfigError, MksError
 from mks.frame import Frame
-from mks.sensors.physical import Acquisition, Driver, DriverType, register_driver
+from mks.sensors.cache import Cache
+from mks.sensors.driver import Acquisition, Driver, DriverType
 
-_SCENES: dict[tuple[str, int | None], object] = {}
+
+def scene_key(source: str, seed: int | None) -> tuple:
+    """The cache key of a scene: its source and placement seed, and the file's modification time (an edited scene
+    file is a different scene)."""
+    path = Path(source)
+    return (source, seed, path.stat().st_mtime_ns if path.is_file() else None)
 
 
-def _scene(source: str, seed: int | None):
-    """Scenes are shared by every sensor that looks at them (ray-casting structures are built once)."""
+def load_shared_scene(source: str, seed: int | None, cache: Cache | None):
+    """The scene ``source`` placed with ``seed``, from ``cache`` when it holds it."""
     from mks.sim import load_scene
 
-    key = (source, seed)
-    if key not in _SCENES:
-        if len(_SCENES) >= 4:
-            _SCENES.pop(next(iter(_SCENES)))
-        _SCENES[key] = load_scene(source, seed=seed)
-    return _SCENES[key]
+    if cache is None:
+        return load_scene(source, seed=seed)
+    return cache.get("scene", scene_key(source, seed), lambda: load_scene(source, seed=seed))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -66,10 +70,15 @@ class SimDriver(Driver):
         self.scene_source = scene_source
         self.seed = seed
         self.scene_seed = scene_seed
+        self._scene = None
 
-    @property
-    def scene(self):
-        return _scene(self.scene_source, self.scene_seed)
+    def scene(self, cache: Cache | None = None):
+        """The scene this sensor sees (shared through the kernel's ``cache`` when given)."""
+        if cache is not None:
+            return load_shared_scene(self.scene_source, self.scene_seed, cache)
+        if self._scene is None:
+            self._scene = load_shared_scene(self.scene_source, self.scene_seed, None)
+        return self._scene
 
     def read(self, acq: Acquisition) -> Frame:
         sensor = self.sensor
@@ -78,10 +87,14 @@ class SimDriver(Driver):
             names = {f.name for f in dataclasses.fields(sensor)}
             sensor = dataclasses.replace(sensor, **{k: v for k, v in intr.items() if k in names})
         roi = acq.roi_in(acq.T_world_base)  # the request's box is in the base frame; the simulator's in the world
-        return sensor.capture(self.scene, acq.T_world_sensor, seed=self.seed + acq.index, stamp=acq.stamp, roi=roi)
+        return sensor.capture(self.scene(acq.cache), acq.T_world_sensor, seed=self.seed + acq.index,
+                              stamp=acq.stamp, roi=roi)
 
     def cost(self, frame: Frame) -> int:
         return int(frame.meta.get("rays_cast", frame.n))
+
+    def close(self) -> None:
+        self._scene = None
 
     def describe(self) -> str:
         return f"simulated {self.sensor.kind} in scene {Path(self.scene_source).stem}"
@@ -102,7 +115,9 @@ def _factory(s: SimSettings, base: Path) -> Driver:
     if s.scene in list_examples():
         source = s.scene
     else:
-        path = base / s.scene
+        from mks.paths import resolve_inside
+
+        path = resolve_inside(s.scene, base=base, key="scene")
         if not path.is_file():
             raise ConfigError(f"scene: {s.scene!r} is neither a bundled scene ({list_examples()}) nor a file "
                               f"(looked for {path})")
@@ -110,5 +125,5 @@ def _factory(s: SimSettings, base: Path) -> Driver:
     return SimDriver(sensor, source, seed=s.seed, scene_seed=s.scene_seed)
 
 
-register_driver(DriverType("sim", _factory, SimSettings, "a simulated sensor of mks.sim (rgbd, stereo, laser, "
-                                                         "camera, tactile)"))
+DRIVER = DriverType("sim", _factory, SimSettings, "a simulated sensor of mks.sim (rgbd, stereo, laser, camera, "
+                                                  "tactile)")

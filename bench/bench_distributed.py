@@ -1,0 +1,235 @@
+"""Distributed sensing over Zenoh on loopback: a station's 300k-point frames against raw ``put`` of the same bytes.
+
+Each side runs in a publisher process that connects to this process's subscriber, with the same QoS (reliable,
+blocking congestion control):
+
+- **mks**: a :class:`~mks.sensors.station.Station` over a ``file`` sensor of 300k points (x y z intensity), each
+  frame acquired through the kernel, encoded (ROS 2 CDR PointCloud2 + JSON header) and published; the subscriber decodes
+  every frame back into a :class:`~mks.frame.Frame` (more than the ``zenoh`` driver does, which decodes only the
+  frames the kernel reads);
+- **raw zenoh put**: the same payload bytes, serialized once, put with a small JSON attachment; the subscriber
+  takes the bytes.
+
+Cases: *throughput* (frames sent back to back; the time per frame, the median of bursts that alternate between
+mks and raw, with frames/s and MB/s in the note) and
+*latency* at 10 Hz (p50 and p99 from acquisition, or from just before ``put`` for raw, to arrival after
+decoding). Targets: mks at least 0.8x raw throughput, p99 at most 2x raw.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from bench.harness import Measurement
+
+N_POINTS = 300_000
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _cloud(n: int):
+    from mks.frame import Frame
+
+    rng = np.random.default_rng(0)
+    xyz = rng.uniform(-10, 10, size=(n, 3)).astype(np.float32)
+    return Frame.from_xyz(xyz, fields={"intensity": rng.uniform(0, 1, n).astype(np.float32)})
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+# ------------------------------------------------------------------------------------------------ publishers
+def _wait_matching(pub, timeout: float = 20.0) -> None:
+    end = time.monotonic() + timeout
+    while not pub.matching_status and time.monotonic() < end:
+        time.sleep(0.01)
+
+
+def _publish_raw(port: int, spec: Path, frames: int, rate: float) -> None:
+    import zenoh
+
+    from mks.io import read
+    from mks.net import SessionSettings, open_session
+    from mks.ros.pointcloud2 import serialize_pointcloud2
+
+    payload = serialize_pointcloud2(read(spec.with_name("lidar.npz")), stamp_ns=0, frame_id="lidar")
+    session = open_session(SessionSettings(connect=(f"tcp/127.0.0.1:{port}",)))
+    pub = session.declare_publisher("bench/raw", congestion_control=zenoh.CongestionControl.BLOCK,
+                                    reliability=zenoh.Reliability.RELIABLE)
+    _wait_matching(pub)
+    t0 = time.monotonic()
+    for seq in range(frames):
+        if rate:
+            time.sleep(max(0.0, t0 + seq / rate - time.monotonic()))
+        pub.put(payload, attachment=json.dumps({"seq": seq, "stamp_ns": time.time_ns()}).encode())
+    time.sleep(0.5)
+    session.close()
+
+
+def _publish_mks(port: int, spec: Path, frames: int, rate: float) -> None:
+    from mks.net import SessionSettings
+    from mks.sensors.station import Station
+    from mks.sensors.kernel import Kernel
+
+    kernel = Kernel.load(spec)
+    station = Station(kernel, name="bench", session=SessionSettings(listen=(f"tcp/127.0.0.1:{_free_port()}",),
+                                                                  connect=(f"tcp/127.0.0.1:{port}",)))
+    station.start()
+    station.publish("lidar", 0)  # warm up (the typestore, the file cache); the subscriber may not see it
+    _wait_matching(station._served["lidar"].publisher)
+    t0 = time.monotonic()
+    for k in range(frames):
+        if rate:
+            time.sleep(max(0.0, t0 + k / rate - time.monotonic()))
+        station.publish("lidar", k + 1)
+    time.sleep(0.5)
+    station.close()
+    kernel.close()
+
+
+# ----------------------------------------------------------------------------------------------- subscriber
+def _receive(impl: str, frames: int, rate: float, spec: Path) -> dict:
+    """Run a publisher process for ``impl`` and collect arrival times here; returns timing statistics."""
+    import zenoh
+
+    from mks.net import SessionSettings, decode_frame, open_session
+
+    port = _free_port()
+    session = open_session(SessionSettings(listen=(f"tcp/127.0.0.1:{port}",)))
+    arrivals: list[tuple[float, int, int]] = []  # (arrival monotonic, latency ns, bytes)
+    done = threading.Event()
+    # The mks publisher sends one warm-up frame first, which may or may not arrive: count what the run sends.
+    key = "bench/raw" if impl == "raw" else "mks/bench/lidar"
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        if impl == "raw":
+            data = sample.payload.to_bytes()
+            stamp = json.loads(sample.attachment.to_bytes())["stamp_ns"]
+            size = len(data)
+        else:
+            frame, header = decode_frame(sample.payload.to_bytes(), sample.attachment.to_bytes())
+            stamp, size = header.stamp_ns, len(sample.payload)
+            if header.seq == 0:  # the warm-up frame
+                return
+        now = time.time_ns()
+        arrivals.append((time.monotonic(), now - stamp, size))
+        if len(arrivals) >= frames:
+            done.set()
+
+    sub = session.declare_subscriber(key, on_sample)
+    proc = subprocess.Popen([sys.executable, "-m", "bench.bench_distributed", "--publish", impl, "--port",
+                             str(port), "--spec", str(spec), "--frames", str(frames), "--rate", str(rate)],
+                            cwd=ROOT)
+    try:
+        done.wait(120)
+    finally:
+        try:
+            proc.wait(60)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+        sub.undeclare()
+        session.close()
+    if len(arrivals) < 2:
+        raise RuntimeError(f"{impl}: only {len(arrivals)} frame(s) arrived")
+    t = np.array([a[0] for a in arrivals])
+    lat = np.array([a[1] for a in arrivals]) / 1e9
+    per_frame = (t[-1] - t[0]) / (len(t) - 1)
+    return {"frames": len(arrivals), "per_frame_s": per_frame, "bytes": arrivals[0][2],
+            "p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99))}
+
+
+def run(quick: bool = False):
+    n = 50_000 if quick else N_POINTS
+    burst, paced = (10, 10) if quick else (100, 50)
+    rounds = 1 if quick else 5
+    from mks.io import read, write
+
+    rows: list[Measurement] = []
+    notes: list[str] = []
+    load0 = os.getloadavg()[0]
+    with tempfile.TemporaryDirectory() as tmp:
+        spec = Path(tmp) / "bench.toml"
+        write(_cloud(n), Path(tmp) / "lidar.npz")
+        spec.write_text('[spec]\nname = "bench"\n\n[physical.lidar]\ndriver = "file"\nrate = 10.0\n'
+                        'params = { path = "lidar.npz" }\n')
+        # Bursts alternate between the two, so that a change in the machine's load falls on both alike.
+        bursts: dict[str, list[dict]] = {"mks": [], "raw": []}
+        for _ in range(rounds):
+            for impl in ("mks", "raw"):
+                bursts[impl].append(_receive(impl, burst, 0.0, spec))
+        paced_runs = {impl: _receive(impl, paced, 10.0, spec) for impl in ("mks", "raw")}
+        rows += _codec_rows(read(Path(tmp) / "lidar.npz"), quick)
+    load1 = os.getloadavg()[0]
+    label = {"mks": "mks station -> decoded Frame", "raw": "raw zenoh put -> bytes"}
+    case = f"{n // 1000}k-point frame"
+    per_frame = {impl: float(np.median([b["per_frame_s"] for b in runs])) for impl, runs in bursts.items()}
+    for impl, runs in bursts.items():
+        mb = runs[0]["bytes"] / 2**20
+        rows.append(Measurement(f"throughput, {case} (time per frame)", label[impl], per_frame[impl],
+                                sum(b["frames"] for b in runs), f"{1 / per_frame[impl]:.1f} frames/s, "
+                                f"{mb / per_frame[impl]:.0f} MB/s", is_mks=impl == "mks"))
+    for impl, lat in paced_runs.items():
+        rows.append(Measurement(f"latency p50 at 10 Hz, {case}", label[impl], lat["p50"], lat["frames"],
+                                is_mks=impl == "mks"))
+    for impl, lat in paced_runs.items():
+        rows.append(Measurement(f"latency p99 at 10 Hz, {case}", label[impl], lat["p99"], lat["frames"],
+                                is_mks=impl == "mks"))
+    m, r = paced_runs["mks"], paced_runs["raw"]
+    notes.append(f"payload {bursts['mks'][0]['bytes'] / 2**20:.2f} MiB per frame (PointCloud2 CDR, x y z intensity "
+                 f"float32); the mks subscriber decodes every frame into a Frame (views on the received bytes)")
+    each = ", ".join(f"{rb['per_frame_s'] / mb_['per_frame_s']:.2f}" for mb_, rb in zip(bursts["mks"], bursts["raw"]))
+    notes.append(f"throughput mks / raw = {per_frame['raw'] / per_frame['mks']:.2f} (target >= 0.8; median of "
+                 f"{rounds} alternating bursts of {burst} frames, per burst: {each}); "
+                 f"p99 latency mks / raw = {m['p99'] / r['p99']:.2f} (target <= 2)")
+    notes.append(f"load average {load0:.1f} at the start, {load1:.1f} at the end ({os.cpu_count()} CPUs)")
+    return rows, notes
+
+
+def _codec_rows(frame, quick: bool) -> list[Measurement]:
+    """In one process: the station's encoding and the subscriber's decoding of one frame, against a plain copy of
+    the payload's bytes (what raw Zenoh does on each side)."""
+    from bench.harness import measure
+    from mks.net import decode_frame, encode_frame
+
+    T = np.eye(4)
+
+    def encode():
+        return encode_frame(frame, station="bench", sensor="lidar", seq=1, stamp_ns=time.time_ns(),
+                            T_world_sensor=T)
+
+    payload, att = encode()
+    raw = bytes(payload)
+    case = f"one {frame.n // 1000}k-point frame, in process"
+    repeat = 5 if quick else 30
+    return [measure(case, "mks encode_frame (Frame -> CDR payload + header)", encode, repeat=repeat, is_mks=True),
+            measure(case, "mks decode_frame (payload -> Frame of views)", lambda: decode_frame(raw, att),
+                    repeat=repeat, is_mks=True),
+            measure(case, "bytes(payload) (one copy)", lambda: bytes(payload), repeat=repeat)]
+
+
+def _main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--publish", choices=["mks", "raw"], required=True)
+    parser.add_argument("--port", type=int, required=True)
+    parser.add_argument("--spec", type=Path, required=True)
+    parser.add_argument("--frames", type=int, required=True)
+    parser.add_argument("--rate", type=float, default=0.0)
+    a = parser.parse_args()
+    (_publish_mks if a.publish == "mks" else _publish_raw)(a.port, a.spec, a.frames, a.rate)
+
+
+if __name__ == "__main__":
+    _main()

@@ -1,0 +1,330 @@
+"""Recognition you can trust: the scores of right and wrong poses, the precision-recall of ``min_score``, and stairs.
+
+Cases:
+
+- the cases of ``bench_ppf`` (real scans with ground truth);
+- simulated DRC work sites (``load_scene("drc", seed=s)``, the 640x480 RGB-D camera from the scene's view) for
+  seeds 0-49 (``--quick``: 0-2): the drill, the valve and the hose nozzle, each detected in the points above the
+  table, and the door in the whole view, each trained from its procedural mesh;
+- the rubble scene (``load_scene("rubble", seed=s)``) for the stairs model.
+
+For every case the measured detectors run with ``min_score=0``, up to 5 instances and the ambiguity test off, so
+that the wrong hypotheses are seen too; ``shipped`` is ``PPFDetector()`` with every default and one instance, what
+a user gets. A pose is *right* when it is within 10 degrees and 2 cm (centroid) of the truth; for the valve, whose
+wheel is symmetric about its axis, and the hose nozzle (a body of revolution), when its ADD-S (mean distance of the
+moved model to the true one, nearest points) is below 0.1 of the diameter and the centroid within 2 cm. Each
+verification mode of ``PPFDetector`` (``plain``, ``auto``: occlusion-aware with a viewpoint) and the
+correspondence-grouping method are measured.
+
+The report for each method: the score distributions of right and wrong hypotheses, and for the *top* hypothesis of
+every case (what a detector reports) the precision and recall at each threshold, with the smallest threshold above
+which no wrong top hypothesis remains (the safe ``min_score``). ``docs/images/recognition-scores.png`` shows both.
+"""
+from __future__ import annotations
+
+import dataclasses
+import inspect
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from bench.harness import Measurement
+
+ROOT = Path(__file__).resolve().parents[1]
+FIGURE = ROOT / "docs" / "images" / "recognition-scores.png"
+#: Scene object -> (library name, parameters, symmetric).
+SIM_OBJECTS = {
+    "drill": ("drill", {}, False),
+    "valve": ("valve_wheel", {}, True),
+    "nozzle": ("hose_nozzle", {"hose_length": 0.2}, True),  # a body of revolution, its bail handle aside
+    "door": ("door", {"width": 0.9, "height": 2.0}, False),
+}
+RIGHT_DEG, RIGHT_M, RIGHT_ADDS = 10.0, 0.02, 0.1
+_WITH_CG = True
+#: Two poses are rivals when the model surfaces lie this far apart on average (ADD-S), relative to the diameter.
+RIVAL = 0.1
+
+
+@dataclasses.dataclass(frozen=True)
+class Hypothesis:
+    """One verified hypothesis; ``margin`` (rank 0 only) is its lead over the best rival that puts the model
+    elsewhere (ADD-S between the poses above 0.1 diameter), 1 when there is none."""
+
+    case: str
+    method: str
+    rank: int
+    score: float
+    rotation_deg: float
+    translation_m: float
+    adds: float
+    right: bool
+    margin: float = 1.0
+
+
+def pose_error(T: np.ndarray, T_true: np.ndarray, model_points: np.ndarray, diameter: float,
+               symmetric: bool) -> tuple[float, float, float, bool]:
+    """(rotation error in degrees, centroid error in metres, ADD-S / diameter, right)."""
+    from scipy.spatial import cKDTree
+
+    from mks.transform import rotation_angle_deg, transform_points
+
+    c = model_points.mean(axis=0)
+    trans = float(np.linalg.norm(T[:3, :3] @ c + T[:3, 3] - T_true[:3, :3] @ c - T_true[:3, 3]))
+    rot = rotation_angle_deg(T, T_true)
+    moved, truth = transform_points(T, model_points), transform_points(T_true, model_points)
+    adds = float(cKDTree(truth).query(moved)[0].mean()) / diameter
+    if symmetric:
+        right = adds <= RIGHT_ADDS and trans <= RIGHT_M
+    else:
+        right = rot <= RIGHT_DEG and trans <= RIGHT_M
+    return rot, trans, adds, right
+
+
+def _verify_modes() -> list[str]:
+    from mks.models.ppf import PPFDetector
+
+    return ["plain", "auto"] if "verify" in inspect.signature(PPFDetector.detect).parameters else ["default"]
+
+
+def _detectors(model_source):
+    """Fitted detectors on one model: {method: (detector, detect kwargs)}. The measured ones have the ambiguity
+    test off (``min_margin=0``) so that every hypothesis is seen; ``shipped`` is ``PPFDetector()`` as is."""
+    from mks.models.local import CGDetector
+    from mks.models.ppf import MatchSettings, PPFDetector
+
+    raw = MatchSettings(min_margin=0.0) if "min_margin" in MatchSettings.__dataclass_fields__ else MatchSettings()
+    ppf = PPFDetector(match_settings=raw).fit(model_source)
+    out = {f"ppf:{m}": (ppf, {} if m == "default" else {"verify": m}) for m in _verify_modes()}
+    if _WITH_CG:
+        out["cg"] = (CGDetector().fit(model_source), {})
+    out["shipped"] = (PPFDetector(model_settings=ppf.model_settings).fit(ppf.model_), {})
+    return out
+
+
+def _margin(instances, pts, diameter) -> float:
+    from scipy.spatial import cKDTree
+
+    from mks.transform import transform_points
+
+    if not instances:
+        return 0.0
+    top = transform_points(np.asarray(instances[0].T_scene_model), pts)
+    tree = cKDTree(top)
+    for d in instances[1:]:
+        if float(tree.query(transform_points(np.asarray(d.T_scene_model), pts))[0].mean()) > RIVAL * diameter:
+            return float(instances[0].score - d.score)
+    return 1.0
+
+
+def _run_case(name, dets, scene, viewpoint, T_true, symmetric, out: list, seconds: dict) -> None:
+    for method, (det, kw) in dets.items():
+        t0 = time.perf_counter()
+        args = dict(kw)
+        if viewpoint is not None:
+            args["viewpoint"] = viewpoint
+        if method == "shipped":
+            res = det.detect(scene, instances=1, **args)  # every default: what a user gets
+        else:
+            res = det.detect(scene, min_score=0.0, instances=5, **args)
+        seconds.setdefault(method, []).append(time.perf_counter() - t0)
+        m = det.model_
+        pts = m.dense_points if hasattr(m, "dense_points") else m.points
+        margin = _margin(res.instances, pts, m.diameter)
+        if method == "shipped" and not res.instances:
+            b = res.best_rejected
+            out.append(Hypothesis(name, method, -1, float(b.score) if b is not None else 0.0, np.nan, np.nan,
+                                  np.nan, False))
+        for rank, d in enumerate(res.instances):
+            rot, trans, adds, right = pose_error(np.asarray(d.T_scene_model), T_true, pts, m.diameter, symmetric)
+            out.append(Hypothesis(name, method, rank, float(d.score), rot, trans, adds, right,
+                                  margin if rank == 0 else 1.0))
+
+
+def bench_cases(quick: bool, out: list, seconds: dict) -> None:
+    from bench.bench_ppf import cases
+
+    for name, model_src, scene, T_true in cases(quick):
+        _run_case(name, _detectors(model_src), scene, "auto", T_true, False, out, seconds)
+
+
+def sim_cases(seeds, out: list, seconds: dict) -> None:
+    from mks.sim import RGBDCamera, load_scene, look_at
+    from mks.sim.objects import library_mesh
+
+    dets = {k: _detectors(library_mesh(lib, **params)) for k, (lib, params, _) in SIM_OBJECTS.items()}
+    for seed in seeds:
+        scene = load_scene("drc", seed=seed)
+        frame = RGBDCamera().capture(scene, look_at(scene.view["eye"], scene.view["target"]), seed=seed)
+        p = np.asarray(frame.xyz[frame.finite_mask()], dtype=np.float64)
+        lo, hi = scene.object("table").world_bounds()
+        # What stands on the table: the table top itself removed, as the demo's plane removal does.
+        above = np.all((p[:, :2] >= lo[:2] - 0.05) & (p[:, :2] <= hi[:2] + 0.05), axis=1) & \
+            (p[:, 2] > hi[2] + 0.005) & (p[:, 2] < hi[2] + 0.6)
+        for name, (_, _, symmetric) in SIM_OBJECTS.items():
+            pts = p if name == "door" else p[above]
+            _run_case(f"drc{seed}:{name}", dets[name], pts, np.asarray(frame.sensor_origin), 
+                      scene.object(name).T_world_object, symmetric, out, seconds)
+
+
+def stairs_sweep(seeds) -> list[dict]:
+    """Tread heights of the rubble scene's stairs per seed: errors against ``(k + 1) * rise``."""
+    from mks.geometry.horizontal import segment_horizontal
+    from mks.sim import RGBDCamera, load_scene, look_at
+
+    rise, run = 0.18, 0.28  # src/mks/sim/data/rubble.toml
+    rows = []
+    for seed in seeds:
+        scene = load_scene("rubble", seed=seed)
+        frame = RGBDCamera().capture(scene, look_at(scene.view["eye"], scene.view["target"]), seed=seed)
+        t0 = time.perf_counter()
+        seg = segment_horizontal(frame)
+        dt = time.perf_counter() - t0
+        st = seg.stairs
+        base = scene.object("stairs").T_world_object[2, 3]
+        if st is None:
+            rows.append({"seed": seed, "found": False, "seconds": dt})
+            continue
+        k = np.maximum(np.round((st.heights - base) / rise), 1)
+        rows.append({"seed": seed, "found": True, "steps": len(st.treads), "seconds": dt,
+                     "max_height_error": float(np.abs(st.heights - base - k * rise).max()),
+                     "rise_error": abs(st.rise - rise), "depth_error": abs(st.depth - run)})
+    return rows
+
+
+def precision_recall(hyps: list[Hypothesis], method: str):
+    """Thresholds, precision and recall of the top hypothesis per case, and the safe threshold.
+
+    Recall is over the cases where the method produced a right hypothesis at any rank (what a perfect
+    threshold could keep). The safe threshold is just above the best-scoring wrong top hypothesis.
+    """
+    top = [h for h in hyps if h.method == method and h.rank == 0]
+    reachable = {h.case for h in hyps if h.method == method and h.right}
+    if not top:
+        return np.zeros(0), np.zeros(0), np.zeros(0), None, 0
+    scores = np.array([h.score for h in top])
+    right = np.array([h.right for h in top])
+    thr = np.unique(np.concatenate([scores, [0.0, 1.0]]))
+    prec = np.array([right[scores >= t].mean() if (scores >= t).any() else 1.0 for t in thr])
+    rec = np.array([right[scores >= t].sum() / max(len(reachable), 1) for t in thr])
+    wrong = scores[~right]
+    safe = float(wrong.max()) + 1e-3 if len(wrong) else 0.0
+    return thr, prec, rec, safe, len(reachable)
+
+
+def plot(hyps: list[Hypothesis], methods: list[str], path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, len(methods), figsize=(4.2 * len(methods), 7.0), squeeze=False)
+    bins = np.linspace(0, 1, 26)
+    for j, m in enumerate(methods):
+        ax = axes[0, j]
+        r = [h.score for h in hyps if h.method == m and h.right]
+        w = [h.score for h in hyps if h.method == m and not h.right]
+        ax.hist(w, bins=bins, alpha=0.6, color="tab:red", label=f"wrong ({len(w)})")
+        ax.hist(r, bins=bins, alpha=0.6, color="tab:green", label=f"right ({len(r)})")
+        ax.set_title(m)
+        ax.set_xlabel("score")
+        ax.legend(fontsize=8)
+        thr, prec, rec, safe, _ = precision_recall(hyps, m)
+        ax = axes[1, j]
+        ax.plot(rec, prec, marker=".", lw=1)
+        ax.set_xlabel("recall (top hypothesis)")
+        ax.set_ylabel("precision")
+        ax.set_xlim(0, 1.02)
+        ax.set_ylim(0, 1.02)
+        if safe is not None:
+            ax.set_title(f"no wrong top pose above {safe:.2f}", fontsize=9)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def safe_rule(hyps: list[Hypothesis], method: str):
+    """The (min_score, min_margin) pair on a grid that accepts no wrong top hypothesis and the most right ones:
+    ``(min_score, min_margin, right accepted, right top hypotheses)``."""
+    top = [h for h in hyps if h.method == method and h.rank == 0]
+    best = (1.0, 1.0, 0, sum(h.right for h in top))
+    for m in np.round(np.arange(0.0, 0.31, 0.01), 2):
+        for t in np.round(np.arange(0.3, 1.001, 0.01), 2):
+            acc = [h for h in top if h.score >= t and h.margin >= m]
+            if any(not h.right for h in acc):
+                continue
+            n = len(acc)
+            if n > best[2] or (n == best[2] and (m, t) < (best[1], best[0])):
+                best = (float(t), float(m), n, best[3])
+    return best
+
+
+def run(quick: bool, *, seeds: range | None = None, with_cg: bool = True):
+    """The sweep: seeds 0-49 (``quick``: 0-2, or ``seeds``); ``with_cg=False`` leaves the slower
+    correspondence-grouping method out."""
+    seeds = seeds if seeds is not None else (range(3) if quick else range(50))
+    global _WITH_CG
+    _WITH_CG = with_cg
+    notes = [f"load average at start: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (shared machine)",
+             f"right: within {RIGHT_DEG:.0f} deg and {100 * RIGHT_M:.0f} cm (valve, nozzle: ADD-S <= {RIGHT_ADDS} "
+             "diameter and centroid within 2 cm); measured methods with min_score=0, up to 5 instances and the "
+             "ambiguity test off; 'shipped' is PPFDetector() with every default, one instance"]
+    hyps: list[Hypothesis] = []
+    seconds: dict[str, list[float]] = {}
+    t0 = time.perf_counter()
+    bench_cases(quick, hyps, seconds)
+    sim_cases(seeds, hyps, seconds)
+    methods = sorted({h.method for h in hyps} - {"shipped"})
+    rows = [Measurement(f"detect, {len(v)} cases (median per case)", m, float(np.median(v)), len(v), "", True)
+            for m, v in sorted(seconds.items())]
+    for m in methods:
+        thr, prec, rec, safe, reachable = precision_recall(hyps, m)
+        top = [h for h in hyps if h.method == m and h.rank == 0]
+        n_right = sum(h.right for h in top)
+        kept = sum(h.right and h.score >= safe for h in top)
+        r = [h.score for h in hyps if h.method == m and h.right]
+        w = [h.score for h in hyps if h.method == m and not h.right]
+        t, mm, n_acc, _ = safe_rule(hyps, m)
+        notes.append(f"{m}: {len(top)} cases, top hypothesis right in {n_right}; a right one at any rank in "
+                     f"{reachable}; right scores median {np.median(r) if r else float('nan'):.2f} "
+                     f"(min {min(r) if r else float('nan'):.2f}), wrong scores median "
+                     f"{np.median(w) if w else float('nan'):.2f} (max {max(w) if w else float('nan'):.2f}); "
+                     f"score alone: no wrong top pose above {safe:.2f}, which keeps {kept} right; score >= {t:.2f} "
+                     f"with margin >= {mm:.2f}: no wrong, {n_acc} of {n_right} right kept")
+    shipped = [h for h in hyps if h.method == "shipped"]
+    if shipped:
+        found = [h for h in shipped if h.rank == 0]
+        wrong = [h for h in found if not h.right]
+        notes.append(f"shipped PPFDetector(): {len(shipped)} cases, found {len(found)} "
+                     f"({len(found) - len(wrong)} right, {len(wrong)} WRONG"
+                     + (": " + ", ".join(f"{h.case} {h.score:.2f} {h.rotation_deg:.0f} deg {h.translation_m:.3f} m"
+                                          for h in wrong) if wrong else "") + ")")
+    per_object: dict[tuple[str, str], list[int]] = {}
+    for h in hyps:
+        if h.rank <= 0 and h.case.startswith("drc") and h.method in ("shipped", "ppf:auto", "cg"):
+            ok = h.rank == 0 and h.right and h.rotation_deg <= 5 and h.translation_m <= 0.01
+            if h.method == "shipped":
+                ok = ok and True
+            per_object.setdefault((h.method, h.case.split(":")[1]), []).append(int(ok))
+    for (m, obj), ok in sorted(per_object.items()):
+        notes.append(f"{m} {obj}: {'found' if m == 'shipped' else 'top pose'} within 5 deg and 1 cm on {sum(ok)} "
+                     f"of {len(ok)} seeds")
+    plot(hyps, methods, FIGURE, f"right and wrong hypotheses: bench ppf cases + DRC seeds "
+                                f"{seeds.start}-{seeds.stop - 1} ({len({h.case for h in hyps})} cases)")
+    notes.append(f"figure: {FIGURE.relative_to(ROOT)}; detection sweep {time.perf_counter() - t0:.0f} s")
+    st = stairs_sweep(seeds)
+    found = [r for r in st if r["found"]]
+    if found:
+        notes.append(f"stairs (rubble, RGB-D 640x480): found on {len(found)} of {len(st)} seeds, "
+                     f"{min(r['steps'] for r in found)}-{max(r['steps'] for r in found)} treads; worst tread "
+                     f"height error {1000 * max(r['max_height_error'] for r in found):.1f} mm, worst rise error "
+                     f"{1000 * max(r['rise_error'] for r in found):.1f} mm, worst depth error "
+                     f"{1000 * max(r['depth_error'] for r in found):.1f} mm")
+    else:
+        notes.append(f"stairs: not found on any of {len(st)} seeds")
+    rows.append(Measurement(f"horizontal surfaces + stairs, rubble 640x480, {len(st)} seeds (median)", "mks",
+                            float(np.median([r["seconds"] for r in st])), len(st), "", True))
+    return rows, notes

@@ -1,0 +1,197 @@
+"""The ORC demo's trained models: the shape classifier on simulated views, the drill's PPF model, and their cache
+on disk (reused while the settings that made them are unchanged)."""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+
+#: Classes of the training set: procedural library objects and the primitives of the bundled scenes.
+TRAINING_OBJECTS = {
+    "drill": ("library", "drill", {}),
+    "valve": ("library", "valve_wheel", {}),
+    "hose_nozzle": ("library", "hose_nozzle", {"hose_length": 0.2}),
+    "box": ("box", None, {"size": (0.32, 0.18, 0.16)}),
+    "cylinder": ("cylinder", None, {"radius": 0.04, "height": 0.25}),
+    "debris": ("library", "debris_block", {"kind": "brick"}),
+}
+
+#: The DRC objects the demo poses besides the target: scene object name -> (class, library name, parameters),
+#: each PPF model trained on the procedural mesh in the frame the scene places it in.
+POSED_OBJECTS = {
+    "drill": ("drill", "drill", {}),
+    "valve": ("valve", "valve_wheel", {}),
+    "nozzle": ("hose_nozzle", "hose_nozzle", {"hose_length": 0.2}),
+    "door": ("door", "door", {"width": 0.9, "height": 2.0}),
+}
+
+__all__ = ["POSED_OBJECTS", "TRAINING_OBJECTS", "TrainingViews", "prepare_models", "prepare_object_models",
+           "train_shape_classifier", "training_segments"]
+
+
+def _training_mesh(kind: str, name: str | None, params: dict):
+    from mks.sim.objects import library_mesh
+    from mks.sim.primitives import primitive_mesh
+
+    if kind == "library":
+        return library_mesh(name, **params)
+    return primitive_mesh(kind, **params)
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainingViews:
+    """How the classifier's training views are simulated: as the demo's head sees the objects on its table.
+
+    Parameters
+    ----------
+    width, height : int
+        Image of the simulated stereo camera, pixels: a window of the demo's camera (same focal length, so the
+        same point spacing) large enough for the tallest object at the nearest distance.
+    focal : float
+        Focal length, pixels (the demo's stereo camera's ``fx``).
+    elevation_deg : (float, float)
+        Elevations of the head above the objects' base plane (a standing robot looking down at a table).
+    distance : (float, float)
+        Distances from the head to the objects, metres (the table seen from the head's standing place).
+    occluders : int
+        Up to this many boxes stand between an object and the head in each view (neighbours on the table).
+    voxel_size : float
+        Voxel grid applied to each view, metres (the demo's filter).
+    base_cut : float
+        Metres above the object's base removed (the demo's plane removal takes the points near the table).
+    min_points : int
+        Views with fewer object points are skipped (the demo classifies segments of at least as many).
+    descriptor : str
+        Global shape descriptor of :class:`~mks.models.classifier.ShapeClassifier`.
+    """
+
+    width: int = 288
+    height: int = 288
+    focal: float = 610.0
+    elevation_deg: tuple = (20.0, 45.0)
+    distance: tuple = (1.3, 2.2)
+    occluders: int = 2
+    voxel_size: float = 0.004
+    base_cut: float = 0.012
+    min_points: int = 40
+    descriptor: str = "ppf"
+
+
+def training_segments(*, views_per_class: int = 24, seed: int = 7, views: TrainingViews = TrainingViews()):
+    """Simulated segments of each class of :data:`TRAINING_OBJECTS`, as the demo's pipeline would cut them.
+
+    Returns
+    -------
+    clouds : list of ndarray, each shape (n, 3)
+    labels : ndarray of str
+    """
+    from mks.geometry.filters import voxel_down_sample
+    from mks.sim.stereo import StereoCamera
+    from mks.sim.views import render_views
+
+    sensor = StereoCamera(width=views.width, height=views.height, fx=views.focal, fy=views.focal)
+    clouds, labels = [], []
+    for k, (cls, (kind, name, params)) in enumerate(TRAINING_OBJECTS.items()):
+        mesh = _training_mesh(kind, name, params)
+        base = float(mesh.bounds[0, 2]) + views.base_cut
+        frames = render_views(mesh, views_per_class, sensor=sensor, seed=seed + 101 * k,
+                              elevation_deg=views.elevation_deg, distance=views.distance, cls=cls,
+                              occluders=views.occluders)
+        for v in frames:
+            with np.errstate(invalid="ignore"):
+                keep = v.finite_mask() & (np.asarray(v["object"]) == 0) & (np.asarray(v.xyz)[:, 2] > base)
+            if keep.sum() < views.min_points:
+                continue
+            pts = np.asarray(voxel_down_sample(v.select(keep), views.voxel_size)[0].xyz, dtype=np.float64)
+            if len(pts) >= views.min_points:
+                clouds.append(pts)
+                labels.append(cls)
+    return clouds, np.array(labels)
+
+
+def train_shape_classifier(*, views_per_class: int = 24, seed: int = 7, views: TrainingViews = TrainingViews()):
+    """A :class:`~mks.models.classifier.ShapeClassifier` fitted on simulated views of each training class, as the
+    demo's sensors see them (:func:`training_segments`).
+
+    Parameters
+    ----------
+    views_per_class : int
+        Simulated views per class of :data:`TRAINING_OBJECTS`.
+    seed : int
+        Seed of the views.
+    views : TrainingViews
+        The simulated camera, viewpoints, occluders and filtering.
+
+    Returns
+    -------
+    ShapeClassifier
+        The descriptor of ``views`` with a linear SVM, the thesis's classifier.
+    """
+    from mks.models.classifier import ShapeClassifier
+
+    clouds, labels = training_segments(views_per_class=views_per_class, seed=seed, views=views)
+    return ShapeClassifier(descriptor=views.descriptor, kernel="linear").fit(clouds, labels)
+
+
+def prepare_models(folder: Path, settings) -> tuple[Path, Path]:
+    """Train (or reuse) the classifier and the target's PPF model in ``folder``.
+
+    Parameters
+    ----------
+    folder : Path
+        Cache folder (created if missing). ``models.key`` holds the hash of the settings the files were made
+        with; a different hash trains anew.
+    settings : DemoSettings
+        ``views_per_class``, ``view_seed`` and ``target``.
+
+    Returns
+    -------
+    shapes, target : Path
+        The classifier (``shapes.skops``) and the PPF model (``<target>.ppf.npz``).
+    """
+    from mks import __version__
+    from mks.models.classifier import save_model
+    from mks.models.ppf import PPFModel
+    from mks.sim.objects import library_mesh
+
+    folder.mkdir(parents=True, exist_ok=True)
+    key = hashlib.sha256(json.dumps({"views": settings.views_per_class, "seed": settings.view_seed,
+                                     "objects": repr(TRAINING_OBJECTS), "training": repr(TrainingViews()),
+                                     "version": __version__}).encode()).hexdigest()[:16]
+    shapes, target, stamp = folder / "shapes.skops", folder / f"{settings.target}.ppf.npz", folder / "models.key"
+    fresh = stamp.exists() and stamp.read_text().strip() == key and shapes.exists() and target.exists()
+    if not fresh:
+        save_model(train_shape_classifier(views_per_class=settings.views_per_class, seed=settings.view_seed),
+                   shapes, force=True)
+        # The model frame is the procedural object's own, as the scene places it.
+        PPFModel.from_mesh(library_mesh(settings.target)).save(target)
+        stamp.write_text(key + "\n")
+    return shapes, target
+
+
+def prepare_object_models(folder: Path, names) -> dict:
+    """Train (or reuse) the PPF models of the :data:`POSED_OBJECTS` named in ``names``, in ``folder``.
+
+    Returns
+    -------
+    dict
+        Scene object name -> path of its ``<name>.ppf.npz``. ``objects.key`` holds the hash of what made them.
+    """
+    from mks import __version__
+    from mks.models.ppf import PPFModel
+    from mks.sim.objects import library_mesh
+
+    folder.mkdir(parents=True, exist_ok=True)
+    wanted = {n: POSED_OBJECTS[n] for n in names}
+    key = hashlib.sha256(json.dumps({"objects": repr(sorted(wanted.items())), "version": __version__}).encode()
+                         ).hexdigest()[:16]
+    stamp = folder / "objects.key"
+    paths = {n: folder / f"{n}.ppf.npz" for n in wanted}
+    if not (stamp.exists() and stamp.read_text().strip() == key and all(p.exists() for p in paths.values())):
+        for n, (_, lib, params) in wanted.items():
+            PPFModel.from_mesh(library_mesh(lib, **params)).save(paths[n])
+        stamp.write_text(key + "\n")
+    return paths

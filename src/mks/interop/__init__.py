@@ -1,0 +1,1 @@
+"""Conversions between frames and other libraries' point clouds (each behind its optional extra)."""

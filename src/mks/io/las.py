@@ -1,0 +1,161 @@
+"""LAS and LAZ point clouds (ASPRS LAS 1.2-1.4) through laspy; LAZ compression through its lazrs backend.
+
+Read: ``x y z`` (float64, the scaled coordinates), ``intensity`` (float32 of the 16-bit value), ``rgb`` (uint8;
+16-bit LAS colours are shifted down 8 bits when any exceeds 255), the per-point dimensions ``classification``,
+``return_number``, ``number_of_returns``, ``gps_time`` and every extra-bytes dimension by its name. Write: the
+same, with every other field of count 1 as an extra-bytes dimension. Coordinates are stored as 32-bit integers
+with ``scale`` metres per step (default 0.1 mm, enlarged when the extent needs it) from an offset at the minimum.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from mks.errors import FormatError, InputError
+from mks.frame import Frame
+from mks.io._common import check_input_path
+
+_STANDARD = ("classification", "return_number", "number_of_returns", "gps_time")
+_SKIP_EXTRA = {"x", "y", "z", "rgb", "intensity", *_STANDARD}
+
+
+def _laspy():
+    import laspy
+
+    return laspy
+
+
+def _check_las_header(p) -> None:
+    """Check the sizes a LAS header declares against the file's bytes before laspy allocates for them."""
+    import struct
+
+    from mks.io.limits import current_limits
+
+    size = p.stat().st_size
+    with open(p, "rb") as fh:
+        head = fh.read(375)
+    if len(head) < 227 or head[:4] != b"LASF":
+        return  # laspy gives the message for a file that is not LAS at all
+    offset = struct.unpack_from("<I", head, 96)[0]
+    record = struct.unpack_from("<H", head, 105)[0]
+    count = struct.unpack_from("<I", head, 107)[0]
+    if head[25] >= 4 and len(head) >= 255:  # LAS 1.4: the 64-bit point count
+        count = max(count, struct.unpack_from("<Q", head, 247)[0])
+    if offset > size:
+        raise FormatError(p, f"LAS header puts the point data at byte {offset}, beyond the end of the "
+                          f"{size}-byte file")
+    if count > current_limits().max_points:
+        raise FormatError(p, f"LAS header declares {count} points, more than the limit "
+                          f"{current_limits().max_points} (ReadLimits.max_points)")
+    compressed = p.suffix.lower() == ".laz" or bool(head[104] & 0x80)
+    if not compressed and count * record > size - offset:
+        raise FormatError(p, f"truncated: the LAS header declares {count} points of {record} bytes, the file "
+                          f"holds {size - offset} bytes of point data")
+
+
+def read_las(path: str | os.PathLike) -> Frame:
+    """Read a ``.las`` or ``.laz`` file into an unorganized frame.
+
+    Raises
+    ------
+    FormatError
+        For a file that is not LAS/LAZ, is truncated or cannot be decompressed.
+    """
+    p = check_input_path(path)
+    _check_las_header(p)
+    laspy = _laspy()
+    try:
+        las = laspy.read(p)
+        xyz = np.column_stack([np.asarray(las.x, dtype=np.float64), np.asarray(las.y, dtype=np.float64),
+                               np.asarray(las.z, dtype=np.float64)])
+        dims = set(las.point_format.dimension_names)
+        fields: dict[str, np.ndarray] = {}
+        if "intensity" in dims:
+            fields["intensity"] = np.asarray(las.intensity, dtype=np.float32)
+        if {"red", "green", "blue"} <= dims:
+            rgb = np.column_stack([np.asarray(las.red), np.asarray(las.green), np.asarray(las.blue)]).astype(np.uint16)
+            fields["rgb"] = (rgb >> 8 if rgb.size and rgb.max() > 255 else rgb).astype(np.uint8)
+        for name in _STANDARD:
+            # Every point format has classification and the return counts; all-zero ones carry nothing.
+            if name in dims and (name == "gps_time" or np.any(np.asarray(las[name]))):
+                fields[name] = np.asarray(las[name]).copy()
+        for name in las.point_format.extra_dimension_names:
+            fields[name] = np.asarray(las[name]).copy()
+        header = las.header
+    except (OSError, MemoryError):
+        raise
+    except Exception as exc:  # laspy and lazrs raise many types for damaged files
+        raise FormatError(p, f"not a readable LAS/LAZ file: {_one_line(exc)}") from None
+    fmt = "laz" if p.suffix.lower() == ".laz" else "las"
+    meta = {"format": fmt, "encoding": "compressed" if fmt == "laz" else "binary",
+            "las_version": f"{header.version.major}.{header.version.minor}",
+            "las_point_format": int(header.point_format.id), "las_scale": np.asarray(header.scales).tolist()}
+    return Frame.from_numpy(xyz, **fields, meta=meta)
+
+
+def write_las(frame: Frame, path: str | os.PathLike, *, force: bool = False, scale: float | None = None) -> Path:
+    """Write a frame as LAS, or LAZ when ``path`` ends in ``.laz``.
+
+    Parameters
+    ----------
+    frame : Frame
+        Needs ``x y z``; every location must be finite (LAS cannot store NaN).
+    path : path-like
+    force : bool
+        Replace an existing file.
+    scale : float, optional
+        Metres per integer step of the stored coordinates (default 1e-4, or larger for a huge extent).
+    """
+    from mks.io.atomic import atomic_writer
+
+    laspy = _laspy()
+    if not frame.has_xyz:
+        raise InputError(f"{path}: LAS needs the fields x y z; the frame has {', '.join(frame.names) or 'none'}")
+    xyz = np.asarray(frame.xyz, dtype=np.float64)
+    bad = int((~np.isfinite(xyz).all(axis=1)).sum())
+    if bad:
+        raise InputError(f"{path}: LAS cannot store the {bad} point(s) with NaN or inf coordinates; "
+                         "write frame.finite() instead")
+    has_rgb = "rgb" in frame and frame.schema["rgb"].count == 3
+    has_time = "gps_time" in frame
+    point_format = {(False, False): 0, (False, True): 1, (True, False): 2, (True, True): 3}[(has_rgb, has_time)]
+    header = laspy.LasHeader(point_format=point_format, version="1.2")
+    lo = xyz.min(axis=0) if len(xyz) else np.zeros(3)
+    span = float((xyz.max(axis=0) - lo).max()) if len(xyz) else 0.0
+    step = scale if scale is not None else max(1e-4, span / 2e9)
+    header.offsets = lo
+    header.scales = np.full(3, step)
+    extras = [n for n in frame.names if n not in _SKIP_EXTRA and frame.schema[n].count == 1]
+    skipped = [n for n in frame.names if n not in _SKIP_EXTRA and n not in extras]
+    if skipped:
+        import warnings
+
+        warnings.warn(f"{path}: LAS cannot hold the multi-value field(s) {', '.join(skipped)}: not written",
+                      stacklevel=2)
+    for name in extras:
+        if len(name) > 32:
+            raise InputError(f"{path}: LAS extra-bytes names have at most 32 characters; field {name!r} is longer")
+        header.add_extra_dim(laspy.ExtraBytesParams(name=name, type=frame[name].dtype))
+    las = laspy.LasData(header)
+    las.x, las.y, las.z = xyz[:, 0], xyz[:, 1], xyz[:, 2]
+    if "intensity" in frame:
+        las.intensity = np.clip(np.rint(frame["intensity"]), 0, 65535).astype(np.uint16)
+    if has_rgb:
+        rgb = frame["rgb"].astype(np.uint16)
+        las.red, las.green, las.blue = rgb[:, 0], rgb[:, 1], rgb[:, 2]
+    for name in _STANDARD:
+        if name in frame:
+            las[name] = frame[name]
+    for name in extras:
+        las[name] = frame[name]
+    compress = Path(path).suffix.lower() == ".laz"
+    with atomic_writer(path, force=force) as fh:
+        las.write(fh, do_compress=compress)
+    return Path(path)
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    return text[:200]
