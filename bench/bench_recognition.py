@@ -312,9 +312,11 @@ def run(quick: bool, *, seeds: range | None = None, with_cg: bool = True):
     for (m, obj), ok in sorted(per_object.items()):
         notes.append(f"{m} {obj}: {'found' if m == 'shipped' else 'top pose'} within 5 deg and 1 cm on {sum(ok)} "
                      f"of {len(ok)} seeds")
-    plot(hyps, methods, FIGURE, f"right and wrong hypotheses: bench ppf cases + DRC seeds "
-                                f"{seeds.start}-{seeds.stop - 1} ({len({h.case for h in hyps})} cases)")
-    notes.append(f"figure: {FIGURE.relative_to(ROOT)}; detection sweep {time.perf_counter() - t0:.0f} s")
+    if not quick:  # the documented figure comes from a full sweep only
+        plot(hyps, methods, FIGURE, f"right and wrong hypotheses: bench ppf cases + DRC seeds "
+                                    f"{seeds.start}-{seeds.stop - 1} ({len({h.case for h in hyps})} cases)")
+        notes.append(f"figure: {FIGURE.relative_to(ROOT)}")
+    notes.append(f"detection sweep {time.perf_counter() - t0:.0f} s")
     st = stairs_sweep(seeds)
     found = [r for r in st if r["found"]]
     if found:

@@ -142,24 +142,43 @@ def test_segmentation_errors_counts_over_and_under():
     assert got["b"]["segments"] == 1 and got["b"]["merged"] == 1 and got["c"]["merged"] == 1
 
 
+@pytest.fixture(scope="module")
+def small_classifier(tmp_path_factory):
+    """The demo's classifier trained on few views (a floor test, not the benchmark)."""
+    from mks.apps.orc_models import train_shape_classifier
+    from mks.models.classifier import save_model
+
+    path = tmp_path_factory.mktemp("models") / "shapes.skops"
+    save_model(train_shape_classifier(views_per_class=8, seed=7), path)
+    return path
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 2])
-def test_demo_segments_keep_objects_whole(seed, tmp_path):
-    """The valve wheel and every table object are one segment each on seeds where clustering alone cut them."""
+def test_demo_segments_keep_objects_whole_and_classes_are_mostly_right(seed, small_classifier):
+    """The valve wheel and the table objects are one segment each on seeds where clustering alone cut them, and
+    most segments get their true class (the benchmark measures 93 % over seeds 0-11 with 24 views per class)."""
+    import mks.paths
     from mks.apps.orc import DemoSettings, bundled_spec
+    from mks.apps.orc_acquire import acquire, configure_kernel
+    from mks.apps.orc_evaluate import classification_accuracy, describe_segments
+    from mks.models.classifier import load_model
+    from mks.progress import StageTimer
     from mks.sensors import Kernel
 
     s = DemoSettings(seed=seed)
-    with Kernel.load(bundled_spec()) as kernel:
-        for name in ("laser", "stereo"):
-            kernel.set_params(name, {"scene": s.scene, "scene_seed": seed})
-        objects = kernel.acquire(s.sensors.objects)
-        truth = kernel.sensors["stereo"].driver.scene(kernel.cache).objects
-    errors = segmentation_errors(objects["segment"], objects["object"], [o.name for o in truth],
+    with mks.paths.allowed_paths([small_classifier.parent]), Kernel.load(bundled_spec()) as kernel:
+        configure_kernel(kernel, s, small_classifier, bundled_spec())
+        acquired = acquire(kernel, s, StageTimer(None))
+    truth = acquired.truth.objects
+    errors = segmentation_errors(acquired.objects["segment"], acquired.objects["object"], [o.name for o in truth],
                                  [o.cls for o in truth])
     table = {e["object"]: e for e in errors if e["object"] in ("drill", "valve", "nozzle", "toolbox", "bottle")}
     assert table["valve"]["segments"] == 1
     assert sum(e["segments"] != 1 or e["merged"] for e in table.values()) <= 1
+    segments = describe_segments(acquired, [str(c) for c in load_model(small_classifier).classes_])
+    acc = classification_accuracy(segments, acquired)
+    assert acc["segments"] >= 5 and acc["accuracy"] >= 0.5
 
 
 def test_render_views_with_occluders_hides_parts_of_the_object():

@@ -94,6 +94,11 @@ def test_ppf_model_huge_distance_bins(tmp_path):
 
     peak = _peak_mb(lambda: _raises(lambda: PPFModel.load(p), FormatError, "m.npz", "distance_bins"))
     assert peak < 50
+    # Found by the long fuzz run: consistent settings with many bins asked for a 2.4 GB key table.
+    settings = {"sampling_step": 0.01, "angle_bins": 180}
+    q = H.ppf_model_file(tmp_path / "q.npz", settings=settings, distance_bins=101)
+    peak = _peak_mb(lambda: _raises(lambda: PPFModel.load(q), FormatError, "q.npz", "feature keys"))
+    assert peak < 50
 
 
 # ------------------------------------------------------------------------------------ tracebacks before
@@ -316,3 +321,66 @@ def test_npz_written_by_mks_reads_unchanged(tmp_path):
     assert got.meta["names"] == frame.meta["names"]
     with zipfile.ZipFile(p) as zf:
         assert json.loads(str(np.load(zf.open("__mks__.npy"))))["n"] == 50
+
+
+def test_las_header_sizes_checked_before_laspy(tmp_path):
+    # Found by the long fuzz run: a 4 GB offset_to_point_data (MemoryError) and 2·10⁹ VLRs (an endless loop).
+    import struct
+
+    frame = Frame.from_xyz(np.zeros((4, 3), np.float32))
+    good = tmp_path / "g.las"
+    mks.io.write(frame, good)
+    data = bytearray(good.read_bytes())
+    off = bytearray(data)
+    struct.pack_into("<I", off, 96, 2**32 - 1)
+    (tmp_path / "off.las").write_bytes(off)
+    _raises(lambda: mks.io.read(tmp_path / "off.las"), FormatError, "off.las", "point data")
+    vlr = bytearray(data)
+    struct.pack_into("<I", vlr, 100, 2_231_369_728)
+    (tmp_path / "vlr.las").write_bytes(vlr)
+    _raises(lambda: mks.io.read(tmp_path / "vlr.las"), FormatError, "vlr.las", "variable-length records")
+
+
+def test_skops_file_with_a_crafted_schema(tmp_path):
+    # Found by the long fuzz run: skops' audit raised AttributeError on a schema whose state is a bare string.
+    import io as _io
+
+    import skops.io as sio
+
+    from mks.models.classifier import ShapeClassifier, load_model
+    from mks.models.descriptors import descriptor_length
+
+    rng = np.random.default_rng(0)
+    m = ShapeClassifier(descriptor="esf").fit_from_descriptors(rng.normal(size=(8, descriptor_length("esf"))),
+                                                               ["a", "b"] * 4)
+    src = zipfile.ZipFile(_io.BytesIO(sio.dumps(m)))
+    schema = json.loads(src.read("schema.json"))
+    schema["content"]["content"] = {"__class__": "str", "__module__": "builtins", "content": "zz",
+                                    "__loader__": "none"}
+    out = tmp_path / "c.skops"
+    with zipfile.ZipFile(out, "w") as zf:
+        for name in src.namelist():
+            zf.writestr(name, json.dumps(schema) if name == "schema.json" else src.read(name))
+    _raises(lambda: load_model(out), FormatError, "c.skops")
+
+
+def test_laz_chunk_table_declaring_more_chunks_than_points_is_refused(tmp_path):
+    """A fuzzed LAZ chunk count made lazrs abort the whole process on a 38 GB allocation."""
+    import struct
+
+    import laspy
+
+    import mks.io
+
+    path = tmp_path / "cloud.laz"
+    las = laspy.create(point_format=0, file_version="1.2")
+    las.x, las.y, las.z = (np.arange(6, dtype=np.float64),) * 3
+    las.write(path, laz_backend=laspy.LazBackend.Lazrs)
+    data = bytearray(path.read_bytes())
+    offset = struct.unpack_from("<I", data, 96)[0]
+    table_at = struct.unpack_from("<q", data, offset)[0]
+    assert mks.io.read(path).n == 6
+    struct.pack_into("<I", data, table_at + 4, 2_399_141_889)
+    path.write_bytes(bytes(data))
+    with pytest.raises(FormatError, match="chunk table declares 2399141889 chunks for 6 points"):
+        mks.io.read(path)

@@ -17,6 +17,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from mks.io import read_mesh
+from mks.paths import allowed_paths
 from mks.models.ppf import PPFDetector
 from mks.sim import RGBDCamera, Scene, look_at, parse_scene
 from mks.transform import rotation_angle_deg
@@ -41,9 +42,10 @@ TARGET = [0.0, 0.0, 0.8]
 CAMERA = RGBDCamera(width=320, height=240)
 # (object, view) pairs that fail with default settings, with the reason measured on this seed (see the docs).
 KNOWN_FAILURES = {
-    ("box", 1): "38 % hidden: the right pose (0.7 deg, 0.6 %) scores 0.39, below the default min_score 0.5",
-    ("teapot", 0): "34 % hidden: the right pose (0.8 deg, 0.2 %) scores 0.43, below min_score",
-    ("suzanne", 0): "54 % hidden: the right pose (0.5 deg, 0.2 %) scores 0.34, below min_score",
+    ("box", 1): "38 % hidden: the right pose (0.3 deg, 1.9 %) scores 0.72 (occlusion-aware), below the default "
+                "min_occlusion_score 0.9",
+    ("suzanne", 0): "54 % hidden: the right pose (0.5 deg, 0.2 %) scores 0.86, below min_occlusion_score",
+    ("suzanne", 1): "the right pose (0.2 deg, 0.1 %) scores 0.85, below min_occlusion_score",
 }
 
 
@@ -51,11 +53,12 @@ def scene_on_table(shared_data, seed: int = SEED) -> Scene:
     """A 1.0 x 0.7 m table top (a box primitive, top at z = 0.75 m) with the meshes placed at random (seeded)
     yaw and position in its central 0.5 x 0.44 m, resting on it, 5 mm apart."""
     doc = {"scene": {"name": "ppf_tabletop"},
-           "object": [{"name": "table", "primitive": "box", "size": [1.0, 0.7, 0.04], "pose": {"xyz": [0, 0, 0.73]}}]}
+           "object": [{"name": "table", "primitive": "box", "size": [1.0, 0.7, 0.04], "pose": {"translation": [0, 0, 0.73]}}]}
     for name, (file, scale, _) in OBJECTS.items():
         doc["object"].append({"name": name, "mesh": str(shared_data / "meshes" / file), "scale": scale,
                               "place": {"on": "table", "region": [-0.25, 0.25, -0.22, 0.22], "gap": 0.005}})
-    return parse_scene(doc, seed=seed)
+    with allowed_paths([shared_data / "meshes"]):
+        return parse_scene(doc, seed=seed)
 
 
 def rotation_error_deg(T, T_true, symmetry=None) -> float:
@@ -177,11 +180,11 @@ def test_detects_pose_in_simulated_tabletop(results, name, view):
 
 def test_known_failures_are_rejected_right_poses(world, detectors):
     """Oracle: ground truth. The failures stated in the docs are what they say: with the score threshold off,
-    the best instance is the right pose, and its score is below the default 0.5; no wrong pose is reported."""
+    the best instance is the right pose, and its score is below the default threshold; no wrong pose is reported."""
     scene, frames = world
     for name, view in KNOWN_FAILURES:
         det = detectors[name]
         assert det.detect(frames[view]).instances == []
         best = det.detect(frames[view], min_score=0.0).instances[0]
         rot, cen = pose_errors(det, best.T_scene_model, scene.object(name).T_world_object, OBJECTS[name][2])
-        assert rot < 5.0 and cen < 0.05 and best.score < 0.5
+        assert rot < 5.0 and cen < 0.05 and best.score < det.match_settings.min_occlusion_score

@@ -115,7 +115,8 @@ def test_cli_help_reads_the_settings_defaults(capsys):
     text = " ".join(capsys.readouterr().out.split())
     d = MatchSettings()
     assert f"report at most K instances ({d.instances})" in text
-    assert f"({d.min_score:g})" in text and f"verification score ({d.verify})" in text
+    assert f"({d.min_score:g} for the plain score, {d.min_occlusion_score:g} for the occlusion-aware one)" in text
+    assert f"verification score ({d.verify})" in text
     with pytest.raises(SystemExit):
         main(["train", "--help"])
     text = " ".join(capsys.readouterr().out.split())

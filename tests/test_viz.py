@@ -110,4 +110,5 @@ def test_view_needs_an_output(capsys):
 
 def test_view_names_its_options_in_errors(capsys):
     assert main(["view", str(DATA / "bun0.pcd"), "--png", "/tmp/never-written.png", "--color-by", "segment"]) == 2
-    assert capsys.readouterr().err.startswith("mks: error: --color-by 'segment': the frame has no field")
+    err = capsys.readouterr().err
+    assert err.startswith("mks: error: ") and "bun0.pcd: --color-by 'segment': the frame has no field" in err

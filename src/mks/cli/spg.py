@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from mks.cli._common import atomic_writer, check_output_path, parse_key_values, print_json
-from mks.errors import ConfigError, FormatError
+from mks.errors import ConfigError, FormatError, InputError
 
 _TABLES = (".csv", ".tsv")
 
@@ -31,6 +31,10 @@ def register(subparsers) -> None:
     out.add_argument("--json", action="store_true",
                      help='print {"fields": [...], "neighbors": [[j, ...], ...]} (ascending neighbours per row)')
     out.add_argument("--out", metavar="graph.npz", help="write the CSR matrix with scipy.sparse.save_npz")
+    p.add_argument("--locations", action="store_true",
+                   help="the compact graph over distinct locations (coincident rows are one node): --json prints "
+                        '{"fields", "node", "multiplicity", "neighbors"} (neighbours per location), --out writes '
+                        "the location CSR plus 'node' and 'multiplicity' arrays; exact for any number of copies")
     p.add_argument("--force", action="store_true", help="overwrite --out if it exists")
     p.add_argument("--workers", type=int, default=1, help="threads for the k-d tree queries (-1: all)")
     p.set_defaults(func=run)
@@ -98,7 +102,14 @@ def run(args) -> int:
     frame = read_input(args.input)
     scale = parse_key_values(args.scale, "--scale") if args.scale else None
     X, col_scale, fields = key_matrix(frame, parse_fields(args.fields), scale)
-    G = proximity_graph(X, m=m, threshold=T, scale=col_scale, workers=args.workers)
+    if args.locations:
+        return _run_locations(args, X, col_scale, fields, m, T, out)
+    try:
+        G = proximity_graph(X, m=m, threshold=T, scale=col_scale, workers=args.workers)
+    except InputError as exc:
+        if "max_edges=" not in str(exc):
+            raise
+        raise InputError(f"{args.input}: {exc}; mks spg --locations gives that compact graph, exactly") from None
     if args.json:
         print_json({"fields": fields, "neighbors": [nb.tolist() for nb in neighbor_lists(G)]})
     elif out is not None:
@@ -109,6 +120,32 @@ def run(args) -> int:
         n_comp, _ = connected_components(G)
         print(f"{args.input}: {G.shape[0]} nodes, {G.nnz // 2} edges, {n_comp} connected components "
               f"(key fields {', '.join(fields)}; m={m}, T={T})")
+    return 0
+
+
+def _save_locations(fh, H, node, mult) -> None:
+    """One .npz that ``scipy.sparse.load_npz`` reads as H and ``np.load`` as H's arrays plus node/multiplicity."""
+    np.savez_compressed(fh, format=np.array("csr"), shape=np.array(H.shape), data=H.data, indices=H.indices,
+                        indptr=H.indptr, node=node, multiplicity=mult)
+
+
+def _run_locations(args, X, col_scale, fields, m, T, out) -> int:
+    from mks.spatial.graph import connected_components, location_graph, neighbor_lists
+
+    H, node, mult = location_graph(X, m=m, threshold=T, scale=col_scale, workers=args.workers)
+    if args.json:
+        print_json({"fields": fields, "node": node.tolist(), "multiplicity": mult.tolist(),
+                    "neighbors": [nb.tolist() for nb in neighbor_lists(H)]})
+        return 0
+    if out is not None:
+        with atomic_writer(out, force=args.force) as fh:
+            _save_locations(fh, H, node, mult)
+        print(f"{out}: {len(node)} rows at {H.shape[0]} locations, {H.nnz // 2} location edges")
+        return 0
+    # Rows at one location are joined, so the row graph's components are H's plus one per non-finite row.
+    n_comp = connected_components(H)[0] + int(np.count_nonzero(node < 0))
+    print(f"{args.input}: {len(node)} rows at {H.shape[0]} distinct locations, {H.nnz // 2} location edges, "
+          f"{n_comp} connected components (key fields {', '.join(fields)}; m={m}, T={T})")
     return 0
 
 

@@ -15,8 +15,8 @@ facts join them again:
   themselves (an object standing behind another) is not: such pairs stay apart.
 
 Clusters that are a thin sheet parallel to the support plane (their own least-squares thickness below
-``flat_thickness``, or below ``flat_ratio`` of their breadth: the noise of a far surface is thicker) are leftovers of the support surface that its plane model missed (a slight curvature or tilt),
-not objects, and are dropped; so are the sparse points of a cluster within ``skirt_height`` of the support plane
+``flat_thickness``, or below ``flat_ratio`` of their breadth: the noise of a far surface is thicker) are leftovers
+of the support surface that its plane model missed (a slight curvature or tilt), not objects, and are dropped; so are the sparse points of a cluster within ``skirt_height`` of the support plane
 (fewer than ``skirt_neighbours`` others within ``skirt_radius``): the tail of the support surface's noise, which a
 generous cluster tolerance hangs around an object's base as a skirt wider than the object.
 """
@@ -206,6 +206,11 @@ def flat_segments(points: np.ndarray, labels: np.ndarray, normals, thickness: fl
     return np.asarray(out, dtype=labels.dtype)
 
 
+def _no_shadow(p, q, own) -> float:
+    """Without a viewpoint nothing is known hidden."""
+    return 0.0
+
+
 class _Union:
     def __init__(self, ids):
         self.parent = {int(i): int(i) for i in ids}
@@ -287,7 +292,7 @@ def join_segments(points: np.ndarray, labels: np.ndarray, *, heights: np.ndarray
             d, i, j = gap(int(a), int(b), reach)
             if np.isfinite(d):
                 pairs[(int(a), int(b))] = (d, members[int(a)][i], members[int(b)][j])
-    shadow = None
+    shadow = _no_shadow
     if viewpoint is not None:
         vp = np.asarray(viewpoint, dtype=np.float64).reshape(3)
         if scene_points is None:
@@ -300,14 +305,16 @@ def join_segments(points: np.ndarray, labels: np.ndarray, *, heights: np.ndarray
         rel = sp - vp
         tree = cKDTree(rel / np.maximum(np.linalg.norm(rel, axis=1), 1e-12)[:, None])
 
-        def shadow(p, q, own):
+        def _shadow(p, q, own):
             return hidden_fraction(p, q, vp, sp, so, own, samples=s.samples, margin=s.occlusion_margin,
                                    radius=s.angular_radius, tree=tree)
+
+        shadow = _shadow
 
     if heights is not None:
         h = np.asarray(heights, dtype=np.float64)
         floating = {int(u) for u in unsupported_segments(lab, h, s.support_gap)}
-        if shadow is not None and support_normals is not None and len(np.atleast_1d(support_normals)):
+        if viewpoint is not None and support_normals is not None and len(np.atleast_1d(support_normals)):
             # A piece whose column down to the support is hidden by something else may stand behind it.
             n = np.asarray(support_normals, dtype=np.float64).reshape(-1, 3)[0]
             for u in sorted(floating):
@@ -331,7 +338,7 @@ def join_segments(points: np.ndarray, labels: np.ndarray, *, heights: np.ndarray
             if best is None:
                 break
             uf.union(*best[1])
-    if shadow is not None:
+    if viewpoint is not None:
         for (a, b), (d, i, j) in sorted(pairs.items(), key=lambda kv: kv[1][0]):
             if d > s.join_distance or uf.find(a) == uf.find(b):
                 continue

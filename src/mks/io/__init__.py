@@ -1,4 +1,4 @@
-"""File I/O: point clouds (PCD, PLY), meshes, the frame's own NPZ, CSV/TSV feature tables.
+"""File I/O: point clouds (PCD, PLY, LAS/LAZ, XYZ/PTS, E57 read-only), meshes, the frame's own NPZ, CSV/TSV feature tables.
 
 ``read(path)`` and ``write(frame, path)`` pick the format from the file extension::
 

@@ -46,14 +46,52 @@ def _check_las_header(p) -> None:
     if offset > size:
         raise FormatError(p, f"LAS header puts the point data at byte {offset}, beyond the end of the "
                           f"{size}-byte file")
+    header_size, n_vlr = struct.unpack_from("<H", head, 94)[0], struct.unpack_from("<I", head, 100)[0]
+    if n_vlr * 54 > max(offset - header_size, 0):  # each VLR header is 54 bytes, all before the points
+        raise FormatError(p, f"LAS header declares {n_vlr} variable-length records, more than the "
+                          f"{max(offset - header_size, 0)} bytes before the point data can hold")
+    if head[25] >= 4 and len(head) >= 247:
+        evlr_start, n_evlr = struct.unpack_from("<QI", head, 235)
+        if n_evlr and (evlr_start > size or n_evlr * 60 > size - evlr_start):
+            raise FormatError(p, f"LAS header declares {n_evlr} extended records at byte {evlr_start}, more than "
+                              f"the {size}-byte file holds")
     if count > current_limits().max_points:
         raise FormatError(p, f"LAS header declares {count} points, more than the limit "
                           f"{current_limits().max_points} (ReadLimits.max_points)")
     compressed = p.suffix.lower() == ".laz" or bool(head[104] & 0x80)
+    ratio = current_limits().max_compression_ratio
+    if compressed and count * record > ratio * max(size - offset, 1):
+        raise FormatError(p, f"the LAZ header declares {count} points of {record} bytes, more than "
+                          f"{ratio:g} times the {size - offset} compressed bytes the file holds "
+                          "(ReadLimits.max_compression_ratio)")
+    if compressed and size - offset >= 8:
+        _check_laz_chunk_table(p, size, offset, count)
     if not compressed and count * record > size - offset:
         raise FormatError(p, f"truncated: the LAS header declares {count} points of {record} bytes, the file "
                           f"holds {size - offset} bytes of point data")
 
+
+
+def _check_laz_chunk_table(p, size: int, offset: int, count: int) -> None:
+    """Check the LAZ chunk table's declared chunk count before the decompressor allocates for it.
+
+    The point data of a LAZ file opens with the byte offset of its chunk table, whose second word is the number of
+    chunks. Every chunk holds at least one point, so a table declaring more chunks than points is corrupt; the
+    decompressor would otherwise try to allocate for every declared chunk and abort the process.
+    """
+    import struct
+
+    with open(p, "rb") as fh:
+        fh.seek(offset)
+        table_at = struct.unpack("<q", fh.read(8))[0]
+        if table_at == -1:  # written without a table (streaming writer): the decompressor scans the chunks
+            return
+        if not offset + 8 <= table_at <= size - 8:
+            raise FormatError(p, f"the LAZ chunk table offset {table_at} lies outside the {size}-byte file")
+        fh.seek(table_at)
+        _, chunks = struct.unpack("<II", fh.read(8))
+    if chunks > max(count, 1):
+        raise FormatError(p, f"the LAZ chunk table declares {chunks} chunks for {count} points")
 
 def read_las(path: str | os.PathLike) -> Frame:
     """Read a ``.las`` or ``.laz`` file into an unorganized frame.

@@ -265,42 +265,41 @@ def _vote_range(r_lo, r_hi, sp, sn, refs, frames, order, cell_keys, cell_start, 
             bit = np.uint64(1) << np.uint64(min(int(phi_pos / alpha_step), alpha_bins - 1))
             pair_id += 1
             stats[0] += 1
-            # The (up to 16) bins: bit k of ``combo`` picks the second bin of dimension k.
-            for combo in range(16):
-                skip = False
-                for k in range(4):
-                    if (combo >> k) & 1 and cnt[k] == 1:
-                        skip = True
-                if skip:
-                    continue
-                c0 = lo[0] + (combo & 1)
-                c1 = lo[1] + ((combo >> 1) & 1)
-                c2 = lo[2] + ((combo >> 2) & 1)
-                c3 = lo[3] + ((combo >> 3) & 1)
-                slot = slots[((c0 * a_bins + c1) * a_bins + c2) * a_bins + c3]
-                if slot < 0:
-                    continue
-                if fstamp[slot] != ri:
-                    fstamp[slot] = ri
-                    fbits[slot] = np.uint64(0)
-                if fbits[slot] & bit:
-                    continue
-                fbits[slot] |= bit
-                stats[1] += 1
-                stats[2] += offsets[slot + 1] - offsets[slot]
-                for e in range(offsets[slot], offsets[slot + 1]):
-                    a = phi_s - e_phi[e]
-                    if a < 0.0:
-                        a += TWO_PI
-                    ab = min(int(a / alpha_step), alpha_bins - 1)
-                    cidx = e_ref[e] * alpha_bins + ab
-                    # One vote per scene pair and cell.
-                    if cell_stamp[cidx] != pair_id:
-                        cell_stamp[cidx] = pair_id
-                        if acc[cidx] == 0:
-                            touched[n_touched] = cidx
-                            n_touched += 1
-                        acc[cidx] += 1
+            # The (up to 16) bins, in the order of a 4-bit counter whose bit k picks dimension k's second bin
+            # (dimension 0 fastest): the order in which cells are first touched decides ties among peaks.
+            for i3 in range(cnt[3]):
+                c3 = lo[3] + i3
+                for i2 in range(cnt[2]):
+                    k2 = (lo[2] + i2) * a_bins + c3
+                    for i1 in range(cnt[1]):
+                        k1 = (lo[1] + i1) * a_bins * a_bins + k2
+                        for i0 in range(cnt[0]):
+                            slot = slots[(lo[0] + i0) * a_bins * a_bins * a_bins + k1]
+                            if slot < 0:
+                                continue
+                            if fstamp[slot] != ri:
+                                fstamp[slot] = ri
+                                fbits[slot] = np.uint64(0)
+                            if fbits[slot] & bit:
+                                continue
+                            fbits[slot] |= bit
+                            e_lo = offsets[slot]
+                            e_hi = offsets[slot + 1]
+                            stats[1] += 1
+                            stats[2] += e_hi - e_lo
+                            for e in range(e_lo, e_hi):
+                                a = phi_s - e_phi[e]
+                                if a < 0.0:
+                                    a += TWO_PI
+                                ab = min(int(a / alpha_step), alpha_bins - 1)
+                                cidx = e_ref[e] * alpha_bins + ab
+                                # One vote per scene pair and cell.
+                                if cell_stamp[cidx] != pair_id:
+                                    cell_stamp[cidx] = pair_id
+                                    if acc[cidx] == 0:
+                                        touched[n_touched] = cidx
+                                        n_touched += 1
+                                    acc[cidx] += 1
         _top_cells(acc, touched, n_touched, n_peaks, top_v, top_c)
         for k in range(n_peaks):
             if top_c[k] < 0 or top_v[k] < peak_ratio * top_v[0]:

@@ -16,6 +16,8 @@ from mks.models.ppf.table import PairTable, build_pair_table
 from mks.models.ppf.verify import view_coverage
 
 FORMAT = "mks-ppf-model"
+#: Largest dense key lookup table (4 bytes per possible feature key) a loaded model file may ask for.
+MAX_KEY_TABLE_BYTES = 2**30
 VERSION = 1
 
 
@@ -267,6 +269,10 @@ class PPFModel:
         if isinstance(bins, bool) or not isinstance(bins, int) or bins != want:
             raise FormatError(path, f"PPF model field 'distance_bins' must be {want} (from sampling_step "
                               f"{settings.sampling_step:g}), got {bins!r:.40}")
+        n_keys = bins * settings.angle_bins ** 3
+        if n_keys * 4 > MAX_KEY_TABLE_BYTES:
+            raise FormatError(path, f"PPF model fields 'settings' and 'distance_bins' make {n_keys} feature keys, a "
+                              f"{n_keys * 4} byte lookup table (more than {MAX_KEY_TABLE_BYTES}); use fewer bins")
         pts = arrays["points"]
         if arrays["normals"].shape != pts.shape or arrays["dense_normals"].shape != arrays["dense_points"].shape:
             raise FormatError(path, "PPF model fields 'points'/'normals' (and 'dense_points'/'dense_normals') "
