@@ -7,16 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-
-def finite_rows(a: np.ndarray) -> np.ndarray:
-    """Rows of a 2-D array whose entries are all finite, shape (N,), bool."""
-    a = np.asarray(a)
-    if a.ndim != 2 or a.shape[1] == 0:
-        return np.isfinite(a).reshape(len(a), -1).all(axis=1)
-    out = np.isfinite(a[:, 0])
-    for j in range(1, a.shape[1]):
-        out &= np.isfinite(a[:, j])
-    return out
+from mks.validation import finite_rows  # noqa: F401  (re-exported: the one definition)
 
 
 def column_min(a: np.ndarray) -> np.ndarray:
