@@ -12,6 +12,7 @@ import resource
 import struct
 import subprocess
 import sys
+import tracemalloc
 import zipfile
 from pathlib import Path
 
@@ -21,6 +22,17 @@ ROOT = Path(__file__).resolve().parents[1]
 # Python with numpy, scipy and sklearn imported peaks near 0.6 GB of address space; the cap leaves about 1 GB
 # for the work itself, far below any of the multi-GB allocations the crafted files used to cause.
 CAP_BYTES = int(1.6 * 2**30)
+
+
+def peak_mb(fn) -> float:
+    """Peak Python-traced memory (MiB) while ``fn()`` runs."""
+    tracemalloc.start()
+    try:
+        fn()
+    finally:
+        peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+    return peak / 2**20
 
 
 def run_capped(args: list[str], *, cap: int = CAP_BYTES, timeout: float = 60.0, cwd=None) -> subprocess.CompletedProcess:

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import os
-import tracemalloc
 import warnings
 import zipfile
 
@@ -20,16 +19,6 @@ import mks.io
 from mks.errors import FormatError, InputError, MksError
 from mks.frame import Frame
 from mks.io import ReadLimits, read_limits
-
-
-def _peak_mb(fn) -> float:
-    tracemalloc.start()
-    try:
-        fn()
-    finally:
-        peak = tracemalloc.get_traced_memory()[1]
-        tracemalloc.stop()
-    return peak / 2**20
 
 
 def _raises(fn, exc=FormatError, *words):
@@ -46,7 +35,7 @@ def _raises(fn, exc=FormatError, *words):
 def test_pcd_ascii_count_1e9_builds_no_field_names(tmp_path):
     p = tmp_path / "count.pcd"
     p.write_bytes(H.pcd_header(fields="x", size="4", type_="F", count="1000000000") + b"1 2 3\n")
-    peak = _peak_mb(lambda: _raises(lambda: mks.io.read(p), FormatError, "count.pcd", "COUNT",
+    peak = H.peak_mb(lambda: _raises(lambda: mks.io.read(p), FormatError, "count.pcd", "COUNT",
                                     "max_values_per_point"))
     assert peak < 20
 
@@ -55,7 +44,7 @@ def test_mks_comment_counts_1e9_refused(tmp_path):
     # CSV and PLY regroup columns by the counts of the mks comment; 10^9 used to build 10^9 column names.
     csv = tmp_path / "c.csv"
     csv.write_text('# mks {"counts":{"x":1000000000}}\nx_0,x_1\n1,2\n')
-    peak = _peak_mb(lambda: _raises(lambda: mks.io.read(csv), FormatError, "c.csv", "counts", "'x'"))
+    peak = H.peak_mb(lambda: _raises(lambda: mks.io.read(csv), FormatError, "c.csv", "counts", "'x'"))
     assert peak < 20
     ply = tmp_path / "c.ply"
     ply.write_text('ply\nformat ascii 1.0\ncomment mks {"counts":{"x":1000000000}}\nelement vertex 1\n'
@@ -67,7 +56,7 @@ def test_npz_zip_bomb_refused_before_decompression(tmp_path):
     # 200 MB of zeros in 0.2 MB: the member's shape disagrees with the header's n, found from its .npy header.
     p = H.npz_bomb(tmp_path / "bomb.npz", 200 * 2**20)
     assert p.stat().st_size < 2**20
-    peak = _peak_mb(lambda: _raises(lambda: mks.io.read(p), FormatError, "bomb.npz", "field_0", "rows"))
+    peak = H.peak_mb(lambda: _raises(lambda: mks.io.read(p), FormatError, "bomb.npz", "field_0", "rows"))
     assert peak < 20
     # A consistent archive larger than the limits allow is refused from ZipInfo.file_size alone.
     with read_limits(ReadLimits(max_member_bytes=2**20)):
@@ -77,7 +66,7 @@ def test_npz_zip_bomb_refused_before_decompression(tmp_path):
 def test_npz_member_declaring_shape_1e12(tmp_path):
     p = H.npz_frame(tmp_path / "big.npz", arrays={"field_0": H.npy_header_only((10**12,))})
     assert p.stat().st_size < 2048
-    peak = _peak_mb(lambda: _raises(lambda: mks.io.read(p), FormatError, "big.npz", "field_0"))
+    peak = H.peak_mb(lambda: _raises(lambda: mks.io.read(p), FormatError, "big.npz", "field_0"))
     assert peak < 20
 
 
@@ -92,12 +81,12 @@ def test_ppf_model_huge_distance_bins(tmp_path):
     p = H.ppf_model_file(tmp_path / "m.npz", distance_bins=10**9)
     from mks.models.ppf.model import PPFModel
 
-    peak = _peak_mb(lambda: _raises(lambda: PPFModel.load(p), FormatError, "m.npz", "distance_bins"))
+    peak = H.peak_mb(lambda: _raises(lambda: PPFModel.load(p), FormatError, "m.npz", "distance_bins"))
     assert peak < 50
     # Found by the long fuzz run: consistent settings with many bins asked for a 2.4 GB key table.
     settings = {"sampling_step": 0.01, "angle_bins": 180}
     q = H.ppf_model_file(tmp_path / "q.npz", settings=settings, distance_bins=101)
-    peak = _peak_mb(lambda: _raises(lambda: PPFModel.load(q), FormatError, "q.npz", "feature keys"))
+    peak = H.peak_mb(lambda: _raises(lambda: PPFModel.load(q), FormatError, "q.npz", "feature keys"))
     assert peak < 50
 
 
@@ -143,7 +132,7 @@ def test_ply_binary_counts_beyond_the_bytes_present(tmp_path):
     p = tmp_path / "b.ply"
     p.write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 1000000000\nproperty float x\n"
                   b"end_header\n" + bytes(64))
-    peak = _peak_mb(lambda: _raises(lambda: mks.io.read(p), FormatError, "b.ply", "truncated"))
+    peak = H.peak_mb(lambda: _raises(lambda: mks.io.read(p), FormatError, "b.ply", "truncated"))
     assert peak < 20
 
 
@@ -209,7 +198,7 @@ def test_crafted_skops_models(tmp_path):
 
     _raises(lambda: load_model(crafted("s.skops", pipeline_="zz")), FormatError, "s.skops", "pipeline_")
     huge = crafted("h.skops", descriptor_params={"n_angle_bins": 10**6, "n_distance_bins": 10**6})
-    peak = _peak_mb(lambda: _raises(lambda: load_model(huge), FormatError, "h.skops", "descriptor_params"))
+    peak = H.peak_mb(lambda: _raises(lambda: load_model(huge), FormatError, "h.skops", "descriptor_params"))
     assert peak < 50
     _raises(lambda: load_model(crafted("n.skops", n_descriptor_features_=10**12)), FormatError, "n.skops",
             "n_descriptor_features_")

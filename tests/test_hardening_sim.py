@@ -5,22 +5,12 @@ Oracle: the error contract (ConfigError naming the key and the limit) and tracem
 """
 from __future__ import annotations
 
-import tracemalloc
 
 import pytest
 
+import _hostile as H
 from mks.errors import ConfigError
 from mks.io import ReadLimits, read_limits
-
-
-def _peak_mb(fn) -> float:
-    tracemalloc.start()
-    try:
-        fn()
-    finally:
-        peak = tracemalloc.get_traced_memory()[1]
-        tracemalloc.stop()
-    return peak / 2**20
 
 
 def test_scene_object_count_1e9(tmp_path):
@@ -35,7 +25,7 @@ def test_scene_object_count_1e9(tmp_path):
             load_scene(p)
         assert "max_scene_objects" in str(err.value) and "s.toml" in str(err.value)
 
-    assert _peak_mb(load) < 20
+    assert H.peak_mb(load) < 20
 
 
 def test_scene2d_camera_60000_squared():
@@ -45,7 +35,7 @@ def test_scene2d_camera_60000_squared():
         with pytest.raises(ConfigError, match="max_image_pixels"):
             render([], width=60000, height=60000, pixel_size=0.01)
 
-    assert _peak_mb(go) < 20
+    assert H.peak_mb(go) < 20
     assert render([], width=4, height=3, pixel_size=0.1).shape == (3, 4)
 
 

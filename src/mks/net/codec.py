@@ -326,14 +326,7 @@ def decode_header(raw: bytes | None, *, where: str = "attachment") -> Header:
     """
     if raw is None:
         raise AttachmentError(f"{where}: the message has no attachment (expected the mks JSON header)")
-    if len(raw) > MAX_HEADER:
-        raise AttachmentError(f"{where}: {len(raw)} bytes, above the {MAX_HEADER}-byte limit of a header")
-    try:
-        d = json.loads(bytes(raw))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise AttachmentError(f"{where}: not JSON: {exc}") from None
-    if not isinstance(d, dict):
-        raise AttachmentError(f"{where}: expected a JSON object, got {type(d).__name__}")
+    d = _json_object(raw, where, limit=f"the {MAX_HEADER}-byte limit of a header")
     missing = [k for k in _KEYS if k not in d]
     if missing:
         raise AttachmentError(f"{where}: missing key(s) {missing}")
@@ -457,14 +450,7 @@ def decode_request(raw: bytes | None, *, where: str = "request") -> tuple[tuple[
     """
     if raw is None or len(raw) == 0:
         return None, 1.0
-    if len(raw) > MAX_HEADER:
-        raise AttachmentError(f"{where}: {len(raw)} bytes, above the {MAX_HEADER}-byte limit")
-    try:
-        d = json.loads(bytes(raw))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise AttachmentError(f"{where}: not JSON: {exc}") from None
-    if not isinstance(d, dict):
-        raise AttachmentError(f"{where}: expected a JSON object, got {type(d).__name__}")
+    d = _json_object(raw, where, limit=f"the {MAX_HEADER}-byte limit")
     unknown = sorted(set(d) - {"roi", "resolution"})
     if unknown:
         raise AttachmentError(f"{where}: unknown key(s) {unknown}; allowed: ['resolution', 'roi']")
@@ -485,3 +471,16 @@ def decode_request(raw: bytes | None, *, where: str = "request") -> tuple[tuple[
     if np.any(lo > hi):
         raise AttachmentError(f"{where}: 'roi' min {lo.tolist()} is above max {hi.tolist()}")
     return (lo, hi), float(res)
+
+
+def _json_object(raw, where: str, *, limit: str) -> dict:
+    """``raw`` (at most MAX_HEADER bytes) parsed as a JSON object, or an AttachmentError naming ``where``."""
+    if len(raw) > MAX_HEADER:
+        raise AttachmentError(f"{where}: {len(raw)} bytes, above {limit}")
+    try:
+        d = json.loads(bytes(raw))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise AttachmentError(f"{where}: not JSON: {exc}") from None
+    if not isinstance(d, dict):
+        raise AttachmentError(f"{where}: expected a JSON object, got {type(d).__name__}")
+    return d
