@@ -6,7 +6,12 @@ blocking congestion control):
 - **mks**: a :class:`~mks.sensors.station.Station` over a ``file`` sensor of 300k points (x y z intensity), each
   frame acquired through the kernel, encoded (ROS 2 CDR PointCloud2 + JSON header) and published; the subscriber decodes
   every frame back into a :class:`~mks.frame.Frame` (more than the ``zenoh`` driver does, which decodes only the
-  frames the kernel reads);
+  frames the kernel reads). Two sources of the same points: a binary PCD file, whose frame is a view on the file's
+  point records (laid out as PointCloud2 lays them, so each frame's points are written into the payload with one
+  copy), and an npz file, whose frame holds one array per field (interleaved into the payload's records on every
+  frame). The ``file`` driver keeps the file's frame in memory, as a sensor's driver holds its latest frame; every
+  published frame is still encoded anew: its stamp, points and ``is_dense`` are written into the payload (a buffer
+  Zenoh has finished copying may be written over, but no encoded bytes are reused);
 - **raw zenoh put**: the same payload bytes, serialized once, put with a small JSON attachment; the subscriber
   takes the bytes.
 
@@ -53,7 +58,7 @@ def _free_port() -> int:
 # ------------------------------------------------------------------------------------------------ publishers
 def _wait_matching(pub, timeout: float = 20.0) -> None:
     end = time.monotonic() + timeout
-    while not pub.matching_status and time.monotonic() < end:
+    while not pub.matching_status.matching and time.monotonic() < end:
         time.sleep(0.01)
 
 
@@ -101,7 +106,8 @@ def _publish_mks(port: int, spec: Path, frames: int, rate: float) -> None:
 
 # ----------------------------------------------------------------------------------------------- subscriber
 def _receive(impl: str, frames: int, rate: float, spec: Path) -> dict:
-    """Run a publisher process for ``impl`` and collect arrival times here; returns timing statistics."""
+    """Run a publisher process for ``impl`` ("mks" or "raw", serving ``spec``) and collect arrival times here;
+    returns timing statistics."""
     import zenoh
 
     from mks.net import SessionSettings, decode_frame, open_session
@@ -151,6 +157,11 @@ def _receive(impl: str, frames: int, rate: float, spec: Path) -> dict:
             "p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99))}
 
 
+_SOURCES = {"mks": "lidar.pcd", "mks-columns": "lidar.npz"}
+_LABELS = {"mks": "mks station, PCD source (records) -> decoded Frame",
+           "mks-columns": "mks station, npz source (columns) -> decoded Frame", "raw": "raw zenoh put -> bytes"}
+
+
 def run(quick: bool = False):
     n = 50_000 if quick else N_POINTS
     burst, paced = (10, 10) if quick else (100, 50)
@@ -161,60 +172,67 @@ def run(quick: bool = False):
     notes: list[str] = []
     load0 = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
-        spec = Path(tmp) / "bench.toml"
-        write(_cloud(n), Path(tmp) / "lidar.npz")
-        spec.write_text('[spec]\nname = "bench"\n\n[physical.lidar]\ndriver = "file"\nrate = 10.0\n'
-                        'params = { path = "lidar.npz" }\n')
-        # Bursts alternate between the two, so that a change in the machine's load falls on both alike.
-        bursts: dict[str, list[dict]] = {"mks": [], "raw": []}
+        cloud = _cloud(n)
+        write(cloud, Path(tmp) / "lidar.npz")
+        write(cloud, Path(tmp) / "lidar.pcd", encoding="binary")
+        specs = {}
+        for impl, source in (*_SOURCES.items(), ("raw", "lidar.npz")):
+            specs[impl] = Path(tmp) / f"{impl}.toml"
+            specs[impl].write_text('[spec]\nname = "bench"\n\n[physical.lidar]\ndriver = "file"\nrate = 10.0\n'
+                                   f'params = {{ path = "{source}" }}\n')
+        # Bursts alternate between the three, so that a change in the machine's load falls on all alike.
+        bursts: dict[str, list[dict]] = {"mks": [], "mks-columns": [], "raw": []}
         for _ in range(rounds):
-            for impl in ("mks", "raw"):
-                bursts[impl].append(_receive(impl, burst, 0.0, spec))
-        paced_runs = {impl: _receive(impl, paced, 10.0, spec) for impl in ("mks", "raw")}
-        rows += _codec_rows(read(Path(tmp) / "lidar.npz"), quick)
+            for impl in bursts:
+                bursts[impl].append(_receive(impl, burst, 0.0, specs[impl]))
+        paced_runs = {impl: _receive(impl, paced, 10.0, specs[impl]) for impl in bursts}
+        rows += _codec_rows(read(Path(tmp) / "lidar.npz"), read(Path(tmp) / "lidar.pcd"), quick)
     load1 = os.getloadavg()[0]
-    label = {"mks": "mks station -> decoded Frame", "raw": "raw zenoh put -> bytes"}
     case = f"{n // 1000}k-point frame"
     per_frame = {impl: float(np.median([b["per_frame_s"] for b in runs])) for impl, runs in bursts.items()}
     for impl, runs in bursts.items():
         mb = runs[0]["bytes"] / 2**20
-        rows.append(Measurement(f"throughput, {case} (time per frame)", label[impl], per_frame[impl],
+        rows.append(Measurement(f"throughput, {case} (time per frame)", _LABELS[impl], per_frame[impl],
                                 sum(b["frames"] for b in runs), f"{1 / per_frame[impl]:.1f} frames/s, "
-                                f"{mb / per_frame[impl]:.0f} MB/s", is_mks=impl == "mks"))
-    for impl, lat in paced_runs.items():
-        rows.append(Measurement(f"latency p50 at 10 Hz, {case}", label[impl], lat["p50"], lat["frames"],
-                                is_mks=impl == "mks"))
-    for impl, lat in paced_runs.items():
-        rows.append(Measurement(f"latency p99 at 10 Hz, {case}", label[impl], lat["p99"], lat["frames"],
-                                is_mks=impl == "mks"))
-    m, r = paced_runs["mks"], paced_runs["raw"]
+                                f"{mb / per_frame[impl]:.0f} MB/s", is_mks=impl != "raw"))
+    for q in ("p50", "p99"):
+        for impl, lat in paced_runs.items():
+            rows.append(Measurement(f"latency {q} at 10 Hz, {case}", _LABELS[impl], lat[q], lat["frames"],
+                                    is_mks=impl != "raw"))
+    r = paced_runs["raw"]
     notes.append(f"payload {bursts['mks'][0]['bytes'] / 2**20:.2f} MiB per frame (PointCloud2 CDR, x y z intensity "
                  f"float32); the mks subscriber decodes every frame into a Frame (views on the received bytes)")
-    each = ", ".join(f"{rb['per_frame_s'] / mb_['per_frame_s']:.2f}" for mb_, rb in zip(bursts["mks"], bursts["raw"]))
-    notes.append(f"throughput mks / raw = {per_frame['raw'] / per_frame['mks']:.2f} (target >= 0.8; median of "
-                 f"{rounds} alternating bursts of {burst} frames, per burst: {each}); "
-                 f"p99 latency mks / raw = {m['p99'] / r['p99']:.2f} (target <= 2)")
+    for impl in _SOURCES:
+        each = ", ".join(f"{rb['per_frame_s'] / mb_['per_frame_s']:.2f}"
+                         for mb_, rb in zip(bursts[impl], bursts["raw"]))
+        notes.append(f"{_LABELS[impl].split(' -> ')[0]}: throughput mks / raw = "
+                     f"{per_frame['raw'] / per_frame[impl]:.2f} (target >= 0.8; median of {rounds} alternating "
+                     f"bursts of {burst} frames, per burst: {each}); p99 latency mks / raw = "
+                     f"{paced_runs[impl]['p99'] / r['p99']:.2f} (target <= 2)")
     notes.append(f"load average {load0:.1f} at the start, {load1:.1f} at the end ({os.cpu_count()} CPUs)")
     return rows, notes
 
 
-def _codec_rows(frame, quick: bool) -> list[Measurement]:
-    """In one process: the station's encoding and the subscriber's decoding of one frame, against a plain copy of
-    the payload's bytes (what raw Zenoh does on each side)."""
+def _codec_rows(columns, records, quick: bool) -> list[Measurement]:
+    """In one process: the station's encoding (of a frame of columns and of one of records) and the subscriber's
+    decoding of one frame, against a plain copy of the payload's bytes (what raw Zenoh does on each side)."""
     from bench.harness import measure
     from mks.net import decode_frame, encode_frame
 
     T = np.eye(4)
 
-    def encode():
-        return encode_frame(frame, station="bench", sensor="lidar", seq=1, stamp_ns=time.time_ns(),
-                            T_world_sensor=T)
+    def encoder(frame):
+        return lambda: encode_frame(frame, station="bench", sensor="lidar", seq=1, stamp_ns=time.time_ns(),
+                                    T_world_sensor=T)
 
-    payload, att = encode()
+    payload, att = encoder(columns)()
     raw = bytes(payload)
-    case = f"one {frame.n // 1000}k-point frame, in process"
+    case = f"one {columns.n // 1000}k-point frame, in process"
     repeat = 5 if quick else 30
-    return [measure(case, "mks encode_frame (Frame -> CDR payload + header)", encode, repeat=repeat, is_mks=True),
+    return [measure(case, "mks encode_frame, columns (Frame -> CDR payload + header)", encoder(columns),
+                    repeat=repeat, is_mks=True),
+            measure(case, "mks encode_frame, records (Frame -> CDR payload + header)", encoder(records),
+                    repeat=repeat, is_mks=True),
             measure(case, "mks decode_frame (payload -> Frame of views)", lambda: decode_frame(raw, att),
                     repeat=repeat, is_mks=True),
             measure(case, "bytes(payload) (one copy)", lambda: bytes(payload), repeat=repeat)]
@@ -222,13 +240,13 @@ def _codec_rows(frame, quick: bool) -> list[Measurement]:
 
 def _main() -> None:
     parser = argparse.ArgumentParser()
-    parser.add_argument("--publish", choices=["mks", "raw"], required=True)
+    parser.add_argument("--publish", choices=["mks", "mks-columns", "raw"], required=True)
     parser.add_argument("--port", type=int, required=True)
     parser.add_argument("--spec", type=Path, required=True)
     parser.add_argument("--frames", type=int, required=True)
     parser.add_argument("--rate", type=float, default=0.0)
     a = parser.parse_args()
-    (_publish_mks if a.publish == "mks" else _publish_raw)(a.port, a.spec, a.frames, a.rate)
+    (_publish_raw if a.publish == "raw" else _publish_mks)(a.port, a.spec, a.frames, a.rate)
 
 
 if __name__ == "__main__":

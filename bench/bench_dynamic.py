@@ -7,11 +7,13 @@ Cases:
 - single-point inserts: 100k ``insert`` calls into the churned index (target >= 100k inserts/s).
 - k-NN after churn: 100k random queries, k = 12, on the churned index against a fresh cKDTree and a fresh mks
   ``KDIndex`` built on the surviving points (target <= 2 x the fresh static tree).
-- incremental SPG: 2k and 10k mixed single-point operations (2% and 10% churn) on a 100k-node
-  ``DynamicProximityGraph`` (m = 12), committed, against rebuilding the SPG from scratch once.
+- incremental SPG: 2k, 5k and 10k mixed single-point operations (2%, 5% and 10% churn) on a 100k-node
+  ``DynamicProximityGraph`` (m = 12), committed, against rebuilding the SPG from scratch once (medians of
+  three rounds; the numba thread count is in the row).
 """
 from __future__ import annotations
 
+import os
 import time
 
 import numpy as np
@@ -21,15 +23,29 @@ from bench.harness import Measurement, measure
 
 #: What limits the incremental-SPG targets, from ``python -m bench dynamic --profile`` (printed with every run).
 ANALYSIS = [
-    "target >= 20,000 SPG operations/s and beating a rebuild up to 10 % churn: inserts and deletes are recorded "
-    "and applied in one batch at the next query or commit; a batch costs the out-sets of about m + 1 nodes per "
-    "changed point (exact k-NN on the dynamic index). By the profile (2,000 operations) the tree queries are "
-    "about a quarter of the time; merging the per-tree answers, the tie checks and the dict of per-node out-sets "
-    "the rest. At 10 % churn about 70 % of the nodes are reverse neighbours of a changed point, so an update "
-    "costs about a rebuild through a slower (multi-tree) index. To get there: out-sets in flat arrays and the "
-    "k-NN lists updated in place (an insert merges p into the stored m + 1 neighbours; only a delete needs a "
-    "new query), in one compiled kernel.",
+    "target >= 20,000 SPG operations/s and beating a rebuild up to 10 % churn: each node keeps a row of its "
+    "m + 4 nearest neighbours (all within a radius rho_i) in flat arrays; an insert enters the rows whose "
+    "radius reaches it and a delete leaves the rows that hold it (both found by one stab query on a hashed "
+    "grid of cells ~ rho / 2), and only rows left with fewer than m nodes are searched again. The profile "
+    "(python -m bench dynamic --profile: 10,000 operations, 10 % churn, 0.41 s under load) gives the stab "
+    "queries 40 %, the k-NN searches of the new points and short rows 21 %, the Python insert/delete calls "
+    "13 %, row updates, the grid rebuild and sorting the rest; the stab and k-NN kernels are bound by cache "
+    "misses on the grid (about 80 cell lookups per query). Beyond this: a dense (array) grid where the "
+    "extent allows; callers that pass arrays (insert(P), delete(ids)) skip the per-call Python cost.",
 ]
+
+
+def _churn_round(graph, rng, sops):
+    """``sops`` single-point operations (half inserts of new uniform points, half deletes of random live
+    nodes), then commit; returns the wall time."""
+    adds = rng.random((sops // 2, 3))
+    kill = rng.choice(graph.ids, sops // 2, replace=False).tolist()
+    t0 = time.perf_counter()
+    for o in range(sops // 2):
+        graph.insert(adds[o])
+        graph.delete(kill[o])
+    graph.commit()
+    return time.perf_counter() - t0
 
 
 def run(quick: bool = False):
@@ -41,6 +57,7 @@ def run(quick: bool = False):
 
     rows: list[Measurement] = []
     notes: list[str] = list(ANALYSIS)
+    notes.append(f"load average at start: {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs (shared machine)")
     n, ops, nq = (100_000, 10_000, 10_000) if quick else (1_000_000, 100_000, 100_000)
     rng = np.random.default_rng(1)
     X = rng.random((n, 3))
@@ -95,54 +112,54 @@ def run(quick: bool = False):
                  f"{bool(np.allclose(D, d, rtol=1e-12, atol=0))}")
 
     # Incremental SPG maintenance: single-point inserts and deletes, then the graph brought up to date
-    # (commit), against rebuilding it from scratch, at 2% and 10% churn.
+    # (commit), against rebuilding it from scratch, at 2%, 5% and 10% churn; each the median of 3 rounds.
+    import statistics
+
+    import numba
+
+    threads = numba.get_num_threads()
     ns = 20_000 if quick else 100_000
-    P = rng.random((ns, 3))
     graph = DynamicProximityGraph(3, m=12)
-    graph.insert(P)
+    graph.insert(rng.random((ns, 3)))
     graph.commit()
-    for sops in ([400, 2_000] if quick else [2_000, 10_000]):
-        adds = rng.random((sops // 2, 3))
-        kill = rng.choice(graph.ids, sops // 2, replace=False)
-
-        def spg_churn():
-            for o in range(sops // 2):
-                graph.insert(adds[o])
-                graph.delete(int(kill[o]))
-            graph.commit()
-
+    warm = DynamicProximityGraph(3, m=12)  # loads the compiled kernels outside the timed rounds
+    warm.insert(rng.random((2000, 3)))
+    warm.commit()
+    _churn_round(warm, rng, 200)
+    for pct in (2, 5, 10):
+        sops = ns * pct // 100
+        times, rebuilds, same = [], [], True
+        for _ in range(1 if quick else 3):
+            times.append(_churn_round(graph, rng, sops))
+            G, ids = graph.to_csr()
+            survivors = graph.index.points()
+            t0 = time.perf_counter()
+            S = proximity_graph(survivors, m=12)
+            rebuilds.append(time.perf_counter() - t0)
+            same &= bool(np.array_equal(G.indptr, S.indptr) and np.array_equal(G.indices, S.indices)
+                         and np.array_equal(G.data, S.data))
+        el, rb = statistics.median(times), statistics.median(rebuilds)
+        case = f"SPG upkeep, {sops} ops on {ns // 1000}k nodes ({pct}% churn), then commit"
+        rows.append(Measurement(case, f"mks DynamicProximityGraph ({sops / el:,.0f} ops/s, {threads} threads)",
+                                el, len(times), is_mks=True))
+        rows.append(Measurement(case, f"mks proximity_graph rebuild (once, {threads} threads)", rb,
+                                len(rebuilds)))
+        notes.append(f"{case}: {sops / el:,.0f} ops/s, {el / rb:.2f}x a rebuild; incremental CSR structure and "
+                     f"weights equal the rebuilt graph after every round: {same}")
         t0 = time.perf_counter()
-        spg_churn()
-        el = time.perf_counter() - t0
-        case = f"SPG upkeep, {sops} ops on {ns // 1000}k nodes ({100 * sops / ns:.0f}% churn), then commit"
-        rows.append(Measurement(case, "mks DynamicProximityGraph", el, 1, f"{sops / el:,.0f} ops/s",
-                                is_mks=True))
-        t0 = time.perf_counter()
-        G, ids = graph.to_csr()
-        notes.append(f"{case}: reading the graph out as CSR (to_csr) {time.perf_counter() - t0:.2f} s")
-        survivors = graph.index.points()
-        rows.append(measure(case, "mks proximity_graph rebuild (once)", lambda: proximity_graph(survivors, m=12),
-                            repeat=1, warmup=0))
-        S = proximity_graph(survivors, m=12)
-        notes.append(f"{case}: incremental SPG equals the rebuilt one: "
-                     f"{bool((G != S).nnz == 0 and G.nnz == S.nnz)}")
+        graph.to_csr()
+        notes.append(f"{case}: reading the graph out as CSR (to_csr) {time.perf_counter() - t0:.3f} s")
     return rows, notes
 
 
 def profile_case(quick: bool = False):
-    """2000 single-point operations on a 100k-node incremental SPG, then commit."""
+    """10,000 single-point operations (10 % churn) on a 100k-node incremental SPG, then commit."""
     from mks.spatial.dynamic import DynamicProximityGraph
 
     rng = np.random.default_rng(1)
+    ns = 20_000 if quick else 100_000
     graph = DynamicProximityGraph(3, m=12)
-    graph.insert(rng.random((20_000 if quick else 100_000, 3)))
+    graph.insert(rng.random((ns, 3)))
     graph.commit()
-
-    def fn():
-        adds = rng.random((1000, 3))
-        kill = rng.choice(graph.ids, 1000, replace=False)
-        for o in range(1000):
-            graph.insert(adds[o])
-            graph.delete(int(kill[o]))
-        graph.commit()
-    return "SPG upkeep, 2000 ops then commit", fn
+    _churn_round(graph, rng, 200)  # loads the compiled kernels
+    return f"SPG upkeep, {ns // 10} ops then commit", lambda: _churn_round(graph, rng, ns // 10)

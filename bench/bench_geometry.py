@@ -47,14 +47,21 @@ def _pcl(case: str, tool: str, args: list[str], pattern: str, repeat: int, note:
 
 #: What limits the normal-estimation targets, from ``python -m bench geometry --profile`` (printed with every run).
 ANALYSIS = [
-    "target unorganized normals <= 0.8 x Open3D (209k and 1M): the covariances and the eigen solver are now "
-    "parallel numba kernels (the eigen solver 6 x faster than the numpy one); by the profile the k-NN query "
-    "(pykdtree, k = 16) is about 70 % of the time, and by CPU time Open3D's whole estimate costs about what "
-    "pykdtree's query alone does. 0.8 x needs a faster exact k-NN with the covariance fused into it (see the "
-    "SPG benchmark's note).",
-    "target organized normals <= 1.0 x PCL: integral images in one parallel pass (10 channels, pixel-major) and "
-    "the window moments O(1) per pixel in another, window size scaled with depth, float64 throughout (the "
-    "window sums of squares lose about 6 digits to cancellation).",
+    "target unorganized normals <= 0.8 x Open3D (209k and 1M): k-NN on a grid of cells with the covariance "
+    "fused into the scan (mks.spatial._gridknn: no tree, no neighbour index array; exact k nearest, ties at the "
+    "k-th distance to the lower row), then the parallel closed-form eigen solver. Open3D and the k-d tree paths "
+    "cut ties at the k-th distance by their trees' leaf order, so where the 16th distance is tied (about 2 % "
+    "of this stereo scene's points: quantised depths) the neighbourhoods may differ; the note below gives the "
+    "agreement on all points and on the points without such a tie (PCL and Open3D agree with each other on "
+    "99.70 % of this scene's points, the k-d tree path of mks with Open3D on 99.91 %, the grid with either on "
+    "99.66-99.67 %; where the 16 nearest are unique the grid's covariances equal the tree path's bit for bit). "
+    "CPU time, one loaded machine, 209k points: mks 0.54 s (tree path 0.57 s), Open3D 0.47 s: the grid scan "
+    "costs about 1.9 us per point against Open3D's whole estimate at 2.3 us, so 0.8 x needs a cheaper scan per "
+    "query (fewer box tests per cell, a heap for the k best) rather than fewer distances.",
+    "target organized normals <= 1.0 x PCL: integral images summed in row blocks in one parallel pass (10 "
+    "channels, pixel-major), then one fused pass per pixel for the window moments (O(1), window size scaled "
+    "with depth), the smallest eigenpair, orientation and curvature, written as float32; float64 arithmetic "
+    "throughout (the window sums of squares lose about 6 digits to cancellation).",
 ]
 
 
@@ -94,19 +101,26 @@ def run(quick: bool = False):
 
     # ------------------------------------------------------------------------------------------- normals
     case = f"normals k=16 ({n} pts)"
+    nthreads = numba.get_num_threads()
     rows.append(measure(case, "mks estimate_normals_array", lambda: estimate_normals_array(pts, k=16),
-                        repeat=repeat, is_mks=True, note="oriented to the viewpoint"))
+                        repeat=repeat, is_mks=True, note=f"oriented to the viewpoint; {nthreads} threads"))
     if pc is not None:
         def o3d_normals():
             p = o3d.geometry.PointCloud(pc)
             p.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(16))
-        rows.append(measure(case, "Open3D estimate_normals", o3d_normals, repeat=repeat, note="not oriented"))
+        rows.append(measure(case, "Open3D estimate_normals", o3d_normals, repeat=repeat,
+                            note=f"not oriented; OpenMP default, {os.cpu_count()} cores"))
         mine, _ = estimate_normals_array(pts, k=16)
         p = o3d.geometry.PointCloud(pc)
         p.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(16))
         agree = np.abs(np.einsum("ij,ij->i", mine, np.asarray(p.normals)))
+        from scipy.spatial import cKDTree
+        d17, _ = cKDTree(pts).query(pts, 17, workers=-1)
+        tie = d17[:, 16] <= d17[:, 15] * (1 + 1e-12)  # the 16th neighbour is not unique
         notes.append(f"normals k=16: |cos| between mks and Open3D normals: median {np.median(agree):.6f}, "
-                     f"{np.mean(agree > 0.999) * 100:.2f}% above 0.999")
+                     f"{np.mean(agree > 0.999) * 100:.2f}% above 0.999; {np.mean(tie) * 100:.1f}% of the points "
+                     f"have a tie at the 16th distance, on the others {np.mean(agree[~tie] > 0.999) * 100:.2f}% "
+                     f"above 0.999")
     m, _ = _pcl(case, "pcl_normal_estimation", [str(unorg_pcd), str(tmp / "ne.pcd"), "-k", "16"],
                 r"Computed normals in ([\d.]+) ms", repeat)
     rows.append(m)
@@ -115,14 +129,15 @@ def run(quick: bool = False):
         big = np.concatenate([pts + [2.0 * c, 0.0, 0.0] for c in range(5)])
         case = f"normals k=16 ({len(big)} pts)"
         rows.append(measure(case, "mks estimate_normals_array", lambda: estimate_normals_array(big, k=16),
-                            repeat=3, is_mks=True, note="oriented to the viewpoint"))
+                            repeat=3, is_mks=True, note=f"oriented to the viewpoint; {nthreads} threads"))
         if o3d is not None:
             pc_big = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(big))
 
             def o3d_big():
                 p = o3d.geometry.PointCloud(pc_big)
                 p.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(16))
-            rows.append(measure(case, "Open3D estimate_normals", o3d_big, repeat=3, note="not oriented"))
+            rows.append(measure(case, "Open3D estimate_normals", o3d_big, repeat=3,
+                                note=f"not oriented; OpenMP default, {os.cpu_count()} cores"))
 
     if not quick:
         case = "normals organized 640x480"

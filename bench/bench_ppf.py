@@ -158,10 +158,15 @@ def run(quick: bool):
     from mks.models.ppf.cloud import prepare_cloud
     from mks.models.ppf.detector import scene_viewpoint
 
+    from mks.models.ppf.kernels import n_threads
+
     cv2 = optional_import("cv2")
     has_ppf = cv2 is not None and hasattr(cv2, "ppf_match_3d")
     rows: list[Measurement] = []
+    threads = n_threads()
     notes = [f"load average at start: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (shared machine)",
+             f"threads: mks votes and trains on {threads} thread(s) (numba NUMBA_NUM_THREADS); its ICP, "
+             "verification and occlusion test run on 1; OpenCV as it is built (cv2.getNumThreads() in its row)",
              "success: rotation error < 5 deg and centroid error < 5 % of the model diameter"]
     repeat = 1 if quick else 3
     for name, model_src, scene, T_true in cases(quick):
@@ -172,7 +177,8 @@ def run(quick: bool):
             results["det"] = det
             results["res"] = det.detect(scene)
 
-        rows.append(measure(f"{name}: train+match+refine", "mks", pipeline, repeat=repeat, warmup=1, is_mks=True))
+        rows.append(measure(f"{name}: train+match+refine", f"mks ({threads} threads)", pipeline, repeat=repeat,
+                            warmup=1, is_mks=True))
         det, res = results["det"], results["res"]
         m = det.model_
         s = res.seconds
@@ -214,7 +220,8 @@ def run(quick: bool):
             continue
         t_train, t_match, t_icp, T, refined = out
         rows.append(Measurement(f"{name}: train+match+refine", "opencv PPF3DDetector", t_train + t_match + t_icp, 1,
-                                f"{len(model_pc)} model / {len(scene_pc)} scene points"))
+                                f"{len(model_pc)} model / {len(scene_pc)} scene points, "
+                                f"{cv2.getNumThreads()} threads"))
         if T is None:
             notes.append(f"{name}: opencv FAIL: no pose")
             continue

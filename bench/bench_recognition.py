@@ -5,14 +5,18 @@ Cases:
 - the cases of ``bench_ppf`` (real scans with ground truth);
 - simulated DRC work sites (``load_scene("drc", seed=s)``, the 640x480 RGB-D camera from the scene's view) for
   seeds 0-49 (``--quick``: 0-2): the drill, the valve and the hose nozzle, each detected in the points above the
-  table, and the door in the whole view, each trained from its procedural mesh;
+  table, each trained from its procedural mesh; the door and its handle in the whole view by
+  ``mks.models.door.detect_door`` (its depth step in the wall and its lever; no PPF model);
 - the rubble scene (``load_scene("rubble", seed=s)``) for the stairs model.
 
-For every case the measured detectors run with ``min_score=0``, up to 5 instances and the ambiguity test off, so
-that the wrong hypotheses are seen too; ``shipped`` is ``PPFDetector()`` with every default and one instance, what
-a user gets. A pose is *right* when it is within 10 degrees and 2 cm (centroid) of the truth; for the valve, whose
-wheel is symmetric about its axis, and the hose nozzle (a body of revolution), when its ADD-S (mean distance of the
-moved model to the true one, nearest points) is below 0.1 of the diameter and the centroid within 2 cm. Each
+For every case the measured detectors run with ``min_score=0``, up to 5 instances and the ambiguity and pinning
+tests off, so that the wrong hypotheses are seen too; ``shipped`` is ``PPFDetector()`` with every default and one
+instance, what a user gets. A pose is *right* when its rotation error is at most 10 degrees, its centroid error at
+most 2 cm and its ADD-S (mean distance of the moved model to the true one, nearest points) at most 0.1 of the
+diameter; it is *within target* at 5 degrees and 1 cm. The hose nozzle is a body of revolution about its x axis
+(only its thin bail handle breaks that), so its rotation error is the angle between the estimated and the true x
+axis, as directed vectors: turned end to end (tip where the hose is) it is wrong. The valve is not symmetric: the
+wheel turns about x, but the pipe and base plate of the mesh fix the roll, so its full rotation error counts. Each
 verification mode of ``PPFDetector`` (``plain``, ``auto``: occlusion-aware with a viewpoint) and the
 correspondence-grouping method are measured.
 
@@ -34,14 +38,14 @@ from bench.harness import Measurement
 
 ROOT = Path(__file__).resolve().parents[1]
 FIGURE = ROOT / "docs" / "images" / "recognition-scores.png"
-#: Scene object -> (library name, parameters, symmetric).
+#: Scene object -> (library name, parameters, symmetry axis in the model frame or None).
 SIM_OBJECTS = {
-    "drill": ("drill", {}, False),
-    "valve": ("valve_wheel", {}, True),
-    "nozzle": ("hose_nozzle", {"hose_length": 0.2}, True),  # a body of revolution, its bail handle aside
-    "door": ("door", {"width": 0.9, "height": 2.0}, False),
+    "drill": ("drill", {}, None),
+    "valve": ("valve_wheel", {}, None),  # the pipe and base plate fix the wheel's roll
+    "nozzle": ("hose_nozzle", {"hose_length": 0.2}, (1.0, 0.0, 0.0)),  # a body of revolution, its bail handle aside
 }
 RIGHT_DEG, RIGHT_M, RIGHT_ADDS = 10.0, 0.02, 0.1
+TARGET_DEG, TARGET_M = 5.0, 0.01
 _WITH_CG = True
 #: Two poses are rivals when the model surfaces lie this far apart on average (ADD-S), relative to the diameter.
 RIVAL = 0.1
@@ -49,8 +53,9 @@ RIVAL = 0.1
 
 @dataclasses.dataclass(frozen=True)
 class Hypothesis:
-    """One verified hypothesis; ``margin`` (rank 0 only) is its lead over the best rival that puts the model
-    elsewhere (ADD-S between the poses above 0.1 diameter), 1 when there is none."""
+    """One verified hypothesis; ``rotation_deg`` is symmetry-aware (a symmetric object's axis angle); ``margin``
+    (rank 0 only) is its lead over the best rival that puts the model elsewhere (ADD-S between the poses above
+    0.1 diameter), 1 when there is none."""
 
     case: str
     method: str
@@ -62,23 +67,30 @@ class Hypothesis:
     right: bool
     margin: float = 1.0
 
+    @property
+    def on_target(self) -> bool:
+        """Within 5 degrees (symmetry-aware) and 1 cm."""
+        return self.right and self.rotation_deg <= TARGET_DEG and self.translation_m <= TARGET_M
+
 
 def pose_error(T: np.ndarray, T_true: np.ndarray, model_points: np.ndarray, diameter: float,
-               symmetric: bool) -> tuple[float, float, float, bool]:
-    """(rotation error in degrees, centroid error in metres, ADD-S / diameter, right)."""
+               axis=None) -> tuple[float, float, float, bool]:
+    """(rotation error in degrees, centroid error in metres, ADD-S / diameter, right). With a symmetry ``axis``
+    (model frame) the rotation error is the angle between the axis under both poses (directed)."""
     from scipy.spatial import cKDTree
 
     from mks.transform import rotation_angle_deg, transform_points
 
     c = model_points.mean(axis=0)
     trans = float(np.linalg.norm(T[:3, :3] @ c + T[:3, 3] - T_true[:3, :3] @ c - T_true[:3, 3]))
-    rot = rotation_angle_deg(T, T_true)
+    if axis is None:
+        rot = rotation_angle_deg(T, T_true)
+    else:
+        a = np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)
+        rot = float(np.degrees(np.arccos(np.clip((T[:3, :3] @ a) @ (T_true[:3, :3] @ a), -1.0, 1.0))))
     moved, truth = transform_points(T, model_points), transform_points(T_true, model_points)
     adds = float(cKDTree(truth).query(moved)[0].mean()) / diameter
-    if symmetric:
-        right = adds <= RIGHT_ADDS and trans <= RIGHT_M
-    else:
-        right = rot <= RIGHT_DEG and trans <= RIGHT_M
+    right = rot <= RIGHT_DEG and trans <= RIGHT_M and adds <= RIGHT_ADDS
     return rot, trans, adds, right
 
 
@@ -94,7 +106,7 @@ def _detectors(model_source):
     from mks.models.local import CGDetector
     from mks.models.ppf import MatchSettings, PPFDetector
 
-    raw = MatchSettings(min_margin=0.0) if "min_margin" in MatchSettings.__dataclass_fields__ else MatchSettings()
+    raw = MatchSettings(min_margin=0.0, min_slide_drop=0.0)
     ppf = PPFDetector(match_settings=raw).fit(model_source)
     out = {f"ppf:{m}": (ppf, {} if m == "default" else {"verify": m}) for m in _verify_modes()}
     if _WITH_CG:
@@ -118,7 +130,7 @@ def _margin(instances, pts, diameter) -> float:
     return 1.0
 
 
-def _run_case(name, dets, scene, viewpoint, T_true, symmetric, out: list, seconds: dict) -> None:
+def _run_case(name, dets, scene, viewpoint, T_true, axis, out: list, seconds: dict) -> None:
     for method, (det, kw) in dets.items():
         t0 = time.perf_counter()
         args = dict(kw)
@@ -137,7 +149,7 @@ def _run_case(name, dets, scene, viewpoint, T_true, symmetric, out: list, second
             out.append(Hypothesis(name, method, -1, float(b.score) if b is not None else 0.0, np.nan, np.nan,
                                   np.nan, False))
         for rank, d in enumerate(res.instances):
-            rot, trans, adds, right = pose_error(np.asarray(d.T_scene_model), T_true, pts, m.diameter, symmetric)
+            rot, trans, adds, right = pose_error(np.asarray(d.T_scene_model), T_true, pts, m.diameter, axis)
             out.append(Hypothesis(name, method, rank, float(d.score), rot, trans, adds, right,
                                   margin if rank == 0 else 1.0))
 
@@ -146,7 +158,7 @@ def bench_cases(quick: bool, out: list, seconds: dict) -> None:
     from bench.bench_ppf import cases
 
     for name, model_src, scene, T_true in cases(quick):
-        _run_case(name, _detectors(model_src), scene, "auto", T_true, False, out, seconds)
+        _run_case(name, _detectors(model_src), scene, "auto", T_true, None, out, seconds)
 
 
 def sim_cases(seeds, out: list, seconds: dict) -> None:
@@ -162,10 +174,10 @@ def sim_cases(seeds, out: list, seconds: dict) -> None:
         # What stands on the table: the table top itself removed, as the demo's plane removal does.
         above = np.all((p[:, :2] >= lo[:2] - 0.05) & (p[:, :2] <= hi[:2] + 0.05), axis=1) & \
             (p[:, 2] > hi[2] + 0.005) & (p[:, 2] < hi[2] + 0.6)
-        for name, (_, _, symmetric) in SIM_OBJECTS.items():
+        for name, (_, _, axis) in SIM_OBJECTS.items():
             pts = p if name == "door" else p[above]
-            _run_case(f"drc{seed}:{name}", dets[name], pts, np.asarray(frame.sensor_origin), 
-                      scene.object(name).T_world_object, symmetric, out, seconds)
+            _run_case(f"drc{seed}:{name}", dets[name], pts, np.asarray(frame.sensor_origin),
+                      scene.object(name).T_world_object, axis, out, seconds)
 
 
 def stairs_sweep(seeds) -> list[dict]:
@@ -191,6 +203,57 @@ def stairs_sweep(seeds) -> list[dict]:
                      "max_height_error": float(np.abs(st.heights - base - k * rise).max()),
                      "rise_error": abs(st.rise - rise), "depth_error": abs(st.depth - run)})
     return rows
+
+
+def door_sweep(seeds) -> list[dict]:
+    """The door and its handle per seed (``mks.models.door.detect_door`` on the whole RGB-D view): found or not,
+    and each pose's error against the simulator's (the handle on the face towards the camera)."""
+    from mks.apps.orc_door import true_handle_pose
+    from mks.models.door import detect_door
+    from mks.sim import RGBDCamera, load_scene, look_at
+    from mks.transform import rotation_angle_deg
+
+    rows = []
+    for seed in seeds:
+        scene = load_scene("drc", seed=seed)
+        frame = RGBDCamera().capture(scene, look_at(scene.view["eye"], scene.view["target"]), seed=seed)
+        p = np.asarray(frame.xyz[frame.finite_mask()], dtype=np.float64)
+        vp = np.asarray(frame.sensor_origin, dtype=np.float64)
+        t0 = time.perf_counter()
+        res = detect_door(p, viewpoint=vp)
+        dt = time.perf_counter() - t0
+        T_door = np.asarray(scene.object("door").T_world_object)
+        row = {"seed": seed, "seconds": dt, "reason": res.reason}
+        centre = np.array([0.45, 0.0, 1.0, 1.0])  # the leaf's centre (door frame)
+        for obj, found, T, score, T_true, c in (
+                ("door", res.door_found, res.T_scene_door, res.door_score, T_door, centre),
+                ("door_handle", res.handle_found, res.T_scene_handle, res.handle_score,
+                 true_handle_pose(T_door, vp), np.array([-0.06, 0.055, 0.0, 1.0]))):  # the lever's middle
+            e = {"found": bool(found), "score": float(score)}
+            if found:
+                e["rotation_deg"] = rotation_angle_deg(T, T_true)
+                e["translation_m"] = float(np.linalg.norm((T @ c - T_true @ c)[:3]))
+            row[obj] = e
+        rows.append(row)
+    return rows
+
+
+def door_notes(rows: list[dict]) -> list[str]:
+    """Summary lines of :func:`door_sweep`: found, within 5 deg and 1 cm, and wrong (> 10 deg or > 2 cm)."""
+    notes = []
+    for obj in ("door", "door_handle"):
+        es = [r[obj] for r in rows]
+        found = [e for e in es if e["found"]]
+        good = [e for e in found if e["rotation_deg"] <= 5 and e["translation_m"] <= 0.01]
+        wrong = [e for e in found if e["rotation_deg"] > 10 or e["translation_m"] > 0.02]
+        worst = (f"; worst {max(e['rotation_deg'] for e in found):.2f} deg, "
+                 f"{1000 * max(e['translation_m'] for e in found):.1f} mm" if found else "")
+        rejected = [e["score"] for e in es if not e["found"]]
+        notes.append(f"{obj} (detect_door, RGB-D 640x480): found on {len(found)} of {len(es)} seeds, within 5 deg "
+                     f"and 1 cm on {len(good)}, WRONG {len(wrong)}{worst}"
+                     + (f"; not found on {len(rejected)} (best rejected scores {min(rejected):.2f}-"
+                        f"{max(rejected):.2f})" if rejected else ""))
+    return notes
 
 
 def precision_recall(hyps: list[Hypothesis], method: str):
@@ -262,6 +325,33 @@ def safe_rule(hyps: list[Hypothesis], method: str):
     return best
 
 
+def per_object(hyps: list[Hypothesis], method: str = "shipped") -> dict[str, list[int]]:
+    """Per object (``bench`` for the bench ppf cases): [cases, found, on target, wrong] of ``method``'s top
+    hypothesis (a measured method always "finds" its top hypothesis)."""
+    out: dict[str, list[int]] = {}
+    for h in hyps:
+        if h.method != method or h.rank > 0:
+            continue
+        obj = h.case.split(":")[1] if h.case.startswith("drc") else "bench"
+        row = out.setdefault(obj, [0, 0, 0, 0])
+        row[0] += 1
+        if h.rank == 0:
+            row[1] += 1
+            row[2] += int(h.on_target)
+            row[3] += int(not h.right)
+    return out
+
+
+def per_object_summary(hyps: list[Hypothesis]) -> list[str]:
+    """One line per method and object: cases, found, on target (5 deg, 1 cm), wrong."""
+    lines = []
+    for m in sorted({h.method for h in hyps}):
+        for obj, (n, f, ok, bad) in sorted(per_object(hyps, m).items()):
+            what = "found" if m == "shipped" else "top hypothesis"
+            lines.append(f"{m} {obj}: {n} cases, {what} {f}, within 5 deg and 1 cm {ok}, wrong {bad}")
+    return lines
+
+
 def run(quick: bool, *, seeds: range | None = None, with_cg: bool = True):
     """The sweep: seeds 0-49 (``quick``: 0-2, or ``seeds``); ``with_cg=False`` leaves the slower
     correspondence-grouping method out."""
@@ -269,9 +359,10 @@ def run(quick: bool, *, seeds: range | None = None, with_cg: bool = True):
     global _WITH_CG
     _WITH_CG = with_cg
     notes = [f"load average at start: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (shared machine)",
-             f"right: within {RIGHT_DEG:.0f} deg and {100 * RIGHT_M:.0f} cm (valve, nozzle: ADD-S <= {RIGHT_ADDS} "
-             "diameter and centroid within 2 cm); measured methods with min_score=0, up to 5 instances and the "
-             "ambiguity test off; 'shipped' is PPFDetector() with every default, one instance"]
+             f"right: within {RIGHT_DEG:.0f} deg, {100 * RIGHT_M:.0f} cm and ADD-S <= {RIGHT_ADDS} diameter (nozzle: "
+             "the angle of its x axis, directed); on target: 5 deg and 1 cm; measured methods with min_score=0, up "
+             "to 5 instances and the ambiguity and pinning tests off; 'shipped' is PPFDetector() with every default, "
+             "one instance"]
     hyps: list[Hypothesis] = []
     seconds: dict[str, list[float]] = {}
     t0 = time.perf_counter()
@@ -302,16 +393,8 @@ def run(quick: bool, *, seeds: range | None = None, with_cg: bool = True):
                      f"({len(found) - len(wrong)} right, {len(wrong)} WRONG"
                      + (": " + ", ".join(f"{h.case} {h.score:.2f} {h.rotation_deg:.0f} deg {h.translation_m:.3f} m"
                                           for h in wrong) if wrong else "") + ")")
-    per_object: dict[tuple[str, str], list[int]] = {}
-    for h in hyps:
-        if h.rank <= 0 and h.case.startswith("drc") and h.method in ("shipped", "ppf:auto", "cg"):
-            ok = h.rank == 0 and h.right and h.rotation_deg <= 5 and h.translation_m <= 0.01
-            if h.method == "shipped":
-                ok = ok and True
-            per_object.setdefault((h.method, h.case.split(":")[1]), []).append(int(ok))
-    for (m, obj), ok in sorted(per_object.items()):
-        notes.append(f"{m} {obj}: {'found' if m == 'shipped' else 'top pose'} within 5 deg and 1 cm on {sum(ok)} "
-                     f"of {len(ok)} seeds")
+    for line in per_object_summary(hyps):
+        notes.append(line)
     if not quick:  # the documented figure comes from a full sweep only
         plot(hyps, methods, FIGURE, f"right and wrong hypotheses: bench ppf cases + DRC seeds "
                                     f"{seeds.start}-{seeds.stop - 1} ({len({h.case for h in hyps})} cases)")
@@ -327,6 +410,10 @@ def run(quick: bool, *, seeds: range | None = None, with_cg: bool = True):
                      f"{1000 * max(r['depth_error'] for r in found):.1f} mm")
     else:
         notes.append(f"stairs: not found on any of {len(st)} seeds")
+    doors = door_sweep(seeds)
+    notes += door_notes(doors)
+    rows.append(Measurement(f"door and handle (detect_door), RGB-D 640x480, {len(doors)} seeds (median)", "mks",
+                            float(np.median([r["seconds"] for r in doors])), len(doors), "", True))
     rows.append(Measurement(f"horizontal surfaces + stairs, rubble 640x480, {len(st)} seeds (median)", "mks",
                             float(np.median([r["seconds"] for r in st])), len(st), "", True))
     return rows, notes

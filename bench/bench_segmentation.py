@@ -75,19 +75,30 @@ def _wall(fn) -> float:
     return time.perf_counter() - t0
 
 
-#: What limits the organized-pipeline targets, from ``python -m bench segmentation --profile`` (printed with every
-#: run; the split below is from a profile at load average about 2).
+def _cpu(fn) -> float:
+    t0 = time.process_time()
+    fn()
+    return time.process_time() - t0
+
+
+#: What limits the organized-pipeline targets, from ``python -m bench segmentation --profile`` and CPU-time
+#: profiles of each stage (printed with every run).
 ANALYSIS = [
-    "target tabletop >= 30 frames/s with normals: the profile splits one frame (about 200 ms at load 2) into "
-    "organized normals about 100 ms (eigen solver 50, integral image 18, window moments 13, window sizes 19, "
-    "orientation 16; numba, parallel), multi-plane segmentation about 40 ms, the hull and stack-level tests "
-    "about 30 ms (numba point-in-polygon, was 100 ms) and the object components. 30 frames/s needs the normals "
-    "only where they are used (the plane comparator at every second pixel, as PCL's organized multi-plane "
-    "segmentation does) and the window sums, the eigen solver and the plane comparator fused in one pass.",
-    "target multi-plane >= 60 frames/s (normals given): the plane comparator (numpy passes over shifted planes), "
-    "the union-find (one numba pass), one ndimage.label per plane in the refinement and one hull per plane; "
-    "60 frames/s needs the comparator and the union-find fused into one numba pass and the refinement grown "
-    "for all planes in one labelling.",
+    "target tabletop >= 30 frames/s with normals: every stage is a numba pass now. Organized normals: row-block "
+    "integral image (one write instead of two passes), window sizes and the exact chessboard chamfer in numba "
+    "(was numpy + scipy), and one fused pass per pixel for the window moments, the smallest eigenpair (Newton "
+    "on the characteristic polynomial, trigonometric fallback), orientation, curvature and float32 output (no "
+    "(N, 6) / (N, 3) temporaries). Segmentation: the plane and Euclidean/stack comparator graphs, a two-pass "
+    "union-find, relabelling, a flood-fill refinement, a counting sort of the plane rows and one grouped plane "
+    "fit. CPU time per frame (learn0, 2 threads): about 80 ms, of which the window pass (eigen solver about 60 "
+    "ns per valid pixel) is 20-25 ms, the integral image 4, the window sizes 3-5, multi-plane 25 and the "
+    "tabletop steps 15. 30 frames/s (33 ms wall on 2 cores) needs about half of that CPU time: normals at every "
+    "second pixel (PCL's organized multi-plane segmentation subsamples), which changes the results.",
+    "target multi-plane >= 60 frames/s (normals given): about 25 ms of CPU per frame, now split over many "
+    "1-3 ms pieces (comparator graph, union-find, three relabellings, the component moments, refinement, the "
+    "plane fits, the hulls through qhull, the Python merge loop); the labels, models, hulls and boundaries are "
+    "bit-for-bit those of the numpy implementation. 60 frames/s needs the stages merged into one or two passes "
+    "over the image (comparator + union-find + moments in one, refinement + boundaries + fits in another).",
 ]
 
 
@@ -127,6 +138,11 @@ def run(quick: bool = False):
         # The machine is shared: the best of many runs shows the cost without the other jobs' interference.
         best = min(_wall(fn) for _ in range(5 if quick else 30))
         notes.append(f"{case}: best of {5 if quick else 30} runs {best * 1e3:.1f} ms = {1 / best:.0f} frames/s")
+    for case, fn in cases[2:]:
+        # CPU time of the process (all threads together) is less sensitive to other jobs than wall time.
+        cpu = min(_cpu(fn) for _ in range(3 if quick else 10))
+        notes.append(f"{case}: CPU time per frame, all threads together, best of {3 if quick else 10}: "
+                     f"{cpu * 1e3:.1f} ms")
     notes.append("organized segmentation target: >= 30 frames/s at 640x480 (the comparator + connected-component "
                  "step); the frames/s of each stage are in the table notes")
     tmp = Path(tempfile.mkdtemp(prefix="mks_bench_segmentation_"))

@@ -63,15 +63,24 @@ def _peak_bytes(fn) -> int:
 
 #: What limits the targets that a run may miss, from ``python -m bench spg --profile`` (printed with every run).
 ANALYSIS = [
-    "target SPG <= 1.0 x the fastest raw k-NN: mks runs the same k-NN (pykdtree, m + 2 neighbours, issued in "
-    "locality order) and then certifies ties, forms the symmetric union and its weights; by the profile (100k, "
-    "T = inf) the tree queries are about half of the time, the exact distances and tie check about 10 %, the "
-    "union assembly (numba; parallel where the work is per row) about 25 %. A raw k-NN peer does only the first "
-    "part, so 1.0 x needs a k-NN faster than the peers' by the assembly's share: one fused kernel (k-NN, out-set "
-    "and union in a pass over leaf-ordered points). A numba k-d tree written for this was exact but took 1.5 x "
-    "pykdtree's CPU time per query, so it was not kept.",
-    "target peak memory <= 1.2 x the raw k-NN result arrays: the out-sets go into one buffer, the queries run "
-    "in 8k-row chunks and every temporary is released before the next is made (numbers below).",
+    "target SPG <= 1.0 x the fastest raw k-NN: 3-D clouds of 4096 distinct points or more now find their "
+    "out-sets on a grid of cells (mks.spatial._gridknn: Morton-sorted cells, a hash table of the occupied "
+    "ones, the k-th candidate pruning the cells, the scan stopping once min(r_m, T) is covered; exact, rows with "
+    "ties at the radius rescanned inclusively, far outliers left to the tree), so no tree is built; the union "
+    "assembly then starts from the grid's storage positions (no relabelling pass). Computing the edge distances "
+    "from the grid's sorted copy of the points, where a row's "
+    "neighbours lie nearby in memory, saved about 0.4 s of CPU at 1M but kept that copy through the assembly "
+    "(peak memory 1.25 x instead of 1.14 x the k-NN arrays at 100k), so it is not done. CPU time on one thread (numba and the trees limited to 1 thread, "
+    "load average 9-11 on 2 cores, so +-20 %): 100k, T = inf: mks 0.30 s (k-d tree path 0.40 s), cKDTree "
+    "build + query in tree order 0.32 s, pykdtree 0.31 s; T = 0.7 x the 12-NN radius: 0.19 s (0.32 s) against "
+    "0.16 s; 1M, T = inf: 4.0 s (5.8 s) against 4.9 s; finite T: 2.5 s (4.2 s) against 2.0 s. So T = inf is at "
+    "or under 1.0 x by CPU, the small T is about 1.2 x: there the tree's bound prunes as well as the grid and "
+    "the rest is the union assembly (a transpose, sorted merges, the permutation back to input numbering with "
+    "the distances), which a raw k-NN does not do: 1.0 x needs that assembly fused into the scan too (each row's "
+    "reversed set gathered from the neighbouring cells instead of a global transpose and permutation).",
+    "target peak memory <= 1.2 x the raw k-NN result arrays: the out-sets are one (N, m) int32 buffer compacted "
+    "once, the union and permutation run in place where they can (numbers below; the grid's and numba's "
+    "temporaries are allocated by numba and not traced, like the trees' C memory).",
 ]
 
 

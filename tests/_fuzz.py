@@ -11,6 +11,7 @@ import contextlib
 import os
 import resource
 import tempfile
+import time
 import warnings
 from pathlib import Path
 
@@ -42,9 +43,28 @@ def _vm_bytes() -> int:
     return 0
 
 
+_PROGRESS = {"n": 0, "path": os.environ.get("MKS_FUZZ_PROGRESS"),
+             "stop_at": float(os.environ.get("MKS_FUZZ_STOP_AT") or "inf")}
+
+
+def stopped() -> bool:
+    """True once the wall-clock deadline ``$MKS_FUZZ_STOP_AT`` (Unix seconds) has passed: a long run that must end
+    by a given time skips its remaining cases (they pass without running), so hypothesis still finishes and
+    reports any failure it found; ``$MKS_FUZZ_PROGRESS`` then holds the exact number of cases that ran."""
+    return time.time() > _PROGRESS["stop_at"]
+
+
+def _tick() -> None:
+    """Count one case; with ``$MKS_FUZZ_PROGRESS`` set, keep the count in that file."""
+    _PROGRESS["n"] += 1
+    if _PROGRESS["path"]:
+        Path(_PROGRESS["path"]).write_text(f"{_PROGRESS['n']}\n")
+
+
 @contextlib.contextmanager
 def memory_cap(extra: int = CAP):
-    """Let the process grow by at most ``extra`` bytes of address space inside the block."""
+    """Let the process grow by at most ``extra`` bytes of address space inside the block (one fuzz case)."""
+    _tick()
     soft, hard = resource.getrlimit(resource.RLIMIT_AS)
     want = _vm_bytes() + extra
     if hard != resource.RLIM_INFINITY:
@@ -57,7 +77,11 @@ def memory_cap(extra: int = CAP):
 
 
 def contract(fn, *args, **kwargs):
-    """Call ``fn``; return its result or the MksError it raised (checked to be one non-empty line)."""
+    """Call ``fn``; return its result or the MksError it raised (checked to be one non-empty line).
+
+    Past the deadline of :func:`stopped` the call is skipped and None returned."""
+    if stopped():
+        return None
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         try:

@@ -130,15 +130,18 @@ def npz_bomb(path: Path, n_bytes: int, *, n_header: int = 4) -> Path:
     return path
 
 
-def flip_deflate_bit(path: Path, member: str) -> Path:
-    """Flip one bit in the middle of the compressed data of ``member``."""
+def flip_deflate_bit(path: Path, member: str, *, at: int | None = 10) -> Path:
+    """Flip one bit in byte ``at`` (None: the middle byte) of the compressed data of ``member``.
+
+    Near the start of the stream the flip breaks the deflate coding itself (``zlib.error``: an invalid code);
+    a flip late in the stream often decodes to wrong bytes that only the zip CRC catches (``BadZipFile``)."""
     data = bytearray(path.read_bytes())
     with zipfile.ZipFile(path) as zf:
         info = zf.getinfo(member)
     # The local header: 30 bytes + name + extra, then the compressed data.
     name_len, extra_len = struct.unpack_from("<HH", data, info.header_offset + 26)
     start = info.header_offset + 30 + name_len + extra_len
-    data[start + info.compress_size // 2] ^= 0x10
+    data[start + (info.compress_size // 2 if at is None else at)] ^= 0x10
     path.write_bytes(bytes(data))
     return path
 

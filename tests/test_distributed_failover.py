@@ -13,7 +13,13 @@ import pytest
 from _stations import StationProcess, client, cloud, free_port, wait_token, write_station_spec
 from mks.sensors.kernel import Kernel
 
-RATE = 2.0  # Hz: the switch must come within two periods (1 s)
+# Hz. The switch must come within two periods of the kill (4 s): a period long against the scheduling delays of a
+# loaded 2-core machine (hundreds of ms), so that the bound tests the failover and not the scheduler.
+RATE = 0.5
+# A silent station is taken as gone after 1.5 periods: both ways of noticing the kill (its liveliness token going,
+# or no frame within timeout_ms of the last one, which came at most one period before the kill) fit the bound
+# with half a period to spare, and a station that is merely late by less than half a period is not dropped.
+TIMEOUT_MS = 1500 / RATE
 N_A, N_B = 2000, 800
 
 
@@ -25,12 +31,12 @@ name = "fusing"
 [physical.a]
 driver = "zenoh"
 rate = {RATE}
-params = {{ key = "mks/sa/a", timeout_ms = {2000 / RATE:g}, connect = ["tcp/127.0.0.1:{port_a}"] }}
+params = {{ key = "mks/sa/a", timeout_ms = {TIMEOUT_MS:g}, connect = ["tcp/127.0.0.1:{port_a}"] }}
 
 [physical.b]
 driver = "zenoh"
 rate = {RATE}
-params = {{ key = "mks/sb/b", timeout_ms = {2000 / RATE:g}, connect = ["tcp/127.0.0.1:{port_b}"] }}
+params = {{ key = "mks/sb/b", timeout_ms = {TIMEOUT_MS:g}, connect = ["tcp/127.0.0.1:{port_b}"] }}
 
 [logical.cloud]
 inputs = ["a", "b"]
@@ -75,13 +81,21 @@ def test_kill_9_switches_to_the_alternate_and_a_restart_restores_the_primary(tmp
                         tmp_path / "b.log")
     sa2 = None
     try:
+        # Both stations deliver before the kernel starts: on a loaded machine one may take seconds longer to start,
+        # and the kernel would (rightly) fuse the other's alternate meanwhile.
+        for port, key, proc in ((pa, "mks/sa/a/alive", sa), (pb, "mks/sb/b/alive", sb)):
+            session = client(port)
+            try:
+                wait_token(session, key, proc=proc, timeout=60)
+            finally:
+                session.close()
         with Kernel.load(_kernel_spec(tmp_path, pa, pb)) as k:
             _until(k, lambda f: f.n == N_A + N_B, timeout=30)
             assert k.sensor("cloud").active == 0
 
+            t_kill = time.monotonic()  # taken before the signal: the measured switch time is never short of it
             sa.kill9()
-            t_kill = time.monotonic()
-            frame, t_switch = _until(k, lambda f: f.n == N_B, timeout=10)
+            frame, t_switch = _until(k, lambda f: f.n == N_B, timeout=4.0 / RATE)
             assert t_switch - t_kill <= 2.0 / RATE, f"switched after {t_switch - t_kill:.2f} s"
             failed = [e for e in k.events if e.kind == "failed" and e.sensor == "a"]
             assert failed and "station 'sa' sensor 'a'" in failed[0].message

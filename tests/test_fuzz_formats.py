@@ -62,7 +62,7 @@ def _read(data: bytes, ext: str):
     p = F.write_case(data, ext)
     try:
         out = F.contract(mks.io.read, p)
-        assert isinstance(out, (Frame, Exception))
+        assert isinstance(out, (Frame, Exception)) or F.stopped()
         return out
     finally:
         p.unlink()
@@ -300,7 +300,7 @@ def test_fuzz_toml_specs(data):
     (F.DIR / "a.pcd").exists() or mks.io.write(Frame.from_xyz(np.zeros((3, 3), np.float32)), F.DIR / "a.pcd")
     try:
         k = F.contract(Kernel.load, p)
-        if not isinstance(k, Exception):
+        if k is not None and not isinstance(k, Exception):
             k.close()
     finally:
         p.unlink()

@@ -157,9 +157,11 @@ def test_fifo_input_from_the_cli_and_a_spec(tmp_path, capsys):
 
 
 def test_fifo_never_blocks_in_a_capped_subprocess(tmp_path):
-    fifo = tmp_path / "f.ply"
-    os.mkfifo(fifo)
-    H.one_line_error(H.run_cli(["info", str(fifo)], timeout=60), "f.ply")
+    # The PCD reader blocked forever opening a FIFO (no writer ever comes); PLY and NPZ must not either.
+    for name in ("f.pcd", "f.ply", "f.npz"):
+        fifo = tmp_path / name
+        os.mkfifo(fifo)
+        H.one_line_error(H.run_cli(["info", str(fifo)], timeout=60), name, "FIFO")
 
 
 # --------------------------------------------------------------------------- memory and recursion errors

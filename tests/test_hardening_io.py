@@ -78,11 +78,14 @@ def test_npz_bomb_in_capped_subprocess(tmp_path):
 
 
 def test_ppf_model_huge_distance_bins(tmp_path):
-    p = H.ppf_model_file(tmp_path / "m.npz", distance_bins=10**9)
+    # 10^6 distance bins x 12^3 angle bins = 1.7·10^9 feature keys, under the key-count check that refuses
+    # 10^9 bins: the dense pair table asked for 8 GiB.
     from mks.models.ppf.model import PPFModel
 
-    peak = H.peak_mb(lambda: _raises(lambda: PPFModel.load(p), FormatError, "m.npz", "distance_bins"))
-    assert peak < 50
+    for bins in (10**6, 10**9):
+        p = H.ppf_model_file(tmp_path / f"m{bins}.npz", distance_bins=bins)
+        peak = H.peak_mb(lambda: _raises(lambda: PPFModel.load(p), FormatError, p.name, "distance_bins"))
+        assert peak < 50
     # Found by the long fuzz run: consistent settings with many bins asked for a 2.4 GB key table.
     settings = {"sampling_step": 0.01, "angle_bins": 180}
     q = H.ppf_model_file(tmp_path / "q.npz", settings=settings, distance_bins=101)
@@ -104,11 +107,15 @@ def test_csv_comment_dtypes_foo_and_counts_many(tmp_path):
 
 
 def test_npz_flipped_deflate_bit(tmp_path):
+    # A flip early in the deflate stream raised zlib.error (a traceback); one late in it, BadZipFile (a CRC).
     frame = Frame.from_xyz(np.random.default_rng(0).normal(size=(2000, 3)).astype(np.float32))
     p = tmp_path / "f.npz"
     mks.io.write(frame, p)
-    H.flip_deflate_bit(p, "field_0.npy")
-    _raises(lambda: mks.io.read(p), FormatError, "f.npz", "field_0")
+    good = p.read_bytes()
+    for at in (1, 10, 50, None):
+        p.write_bytes(good)
+        H.flip_deflate_bit(p, "field_0.npy", at=at)
+        _raises(lambda: mks.io.read(p), FormatError, "f.npz", "field_0")
 
 
 def test_ply_negative_vertex_count(tmp_path):
@@ -373,3 +380,57 @@ def test_laz_chunk_table_declaring_more_chunks_than_points_is_refused(tmp_path):
     path.write_bytes(bytes(data))
     with pytest.raises(FormatError, match="chunk table declares 2399141889 chunks for 6 points"):
         mks.io.read(path)
+
+
+def _laszip_record(data: bytes) -> int:
+    """Byte offset of the LASzip record's body in a LAZ file written by mks (one VLR, the LASzip one)."""
+    import struct
+
+    header_size = struct.unpack_from("<H", data, 94)[0]
+    assert data[header_size + 2:header_size + 16] == b"laszip encoded"
+    return header_size + 54
+
+
+def test_laz_chunk_size_of_4_gb_does_not_abort_the_interpreter(tmp_path):
+    """One flipped byte in the LASzip record's chunk size (50,000 -> 4,278,240,080 points per chunk) made the
+    parallel decompressor allocate 4 GB before reading a byte: a Rust abort that killed the interpreter (found by
+    the long fuzz run). The file's six points still read; checked in a capped subprocess, as an abort would take
+    the test run with it."""
+    import struct
+
+    path = tmp_path / "chunk.laz"
+    rng = np.random.default_rng(1)
+    xyz = rng.normal(size=(6, 3))
+    mks.io.write(Frame.from_xyz(xyz.astype(np.float32)), path)
+    data = bytearray(path.read_bytes())
+    at = _laszip_record(data) + 12
+    assert struct.unpack_from("<I", data, at)[0] == 50_000
+    data[at + 3] = 0xFF
+    path.write_bytes(bytes(data))
+    proc = H.run_capped(["-c", "import sys, mks.io; f = mks.io.read(sys.argv[1]); print(f.n, f.xyz.tolist())",
+                         str(path)])
+    assert proc.returncode == 0, (proc.returncode, proc.stderr[-500:])
+    n, got = proc.stdout.split(" ", 1)
+    assert int(n) == 6
+    np.testing.assert_allclose(json.loads(got), xyz.astype(np.float32), atol=1e-4)
+
+
+def test_laszip_record_items_checked_against_the_point_records(tmp_path):
+    import struct
+
+    path = tmp_path / "good.laz"
+    mks.io.write(Frame.from_xyz(np.zeros((4, 3), np.float32)), path)
+    data = bytes(path.read_bytes())
+    body = _laszip_record(data)
+    zero = bytearray(data)
+    struct.pack_into("<I", zero, body + 12, 0)
+    (tmp_path / "zero.laz").write_bytes(zero)
+    _raises(lambda: mks.io.read(tmp_path / "zero.laz"), FormatError, "zero.laz", "chunks of 0 points")
+    items = bytearray(data)
+    struct.pack_into("<H", items, body + 32, 60_000)
+    (tmp_path / "items.laz").write_bytes(items)
+    _raises(lambda: mks.io.read(tmp_path / "items.laz"), FormatError, "items.laz", "60000 point items")
+    size = bytearray(data)
+    struct.pack_into("<H", size, body + 36, 60_000)
+    (tmp_path / "size.laz").write_bytes(size)
+    _raises(lambda: mks.io.read(tmp_path / "size.laz"), FormatError, "size.laz", "60000 bytes")

@@ -42,8 +42,8 @@ TARGET = [0.0, 0.0, 0.8]
 CAMERA = RGBDCamera(width=320, height=240)
 # (object, view) pairs that fail with default settings, with the reason measured on this seed (see the docs).
 KNOWN_FAILURES = {
-    ("box", 1): "38 % hidden: the right pose (0.3 deg, 1.9 %) scores 0.72 (occlusion-aware), below the default "
-                "min_occlusion_score 0.9",
+    ("box", 1): "38 % hidden: the right pose (2.2 deg, 1.8 %) scores 0.71 (occlusion-aware), below the default "
+                "min_occlusion_score 0.9, and its 180-degree flips fit as closely (min_flip_margin)",
     ("suzanne", 0): "54 % hidden: the right pose (0.5 deg, 0.2 %) scores 0.86, below min_occlusion_score",
     ("suzanne", 1): "the right pose (0.2 deg, 0.1 %) scores 0.85, below min_occlusion_score",
 }
@@ -179,12 +179,17 @@ def test_detects_pose_in_simulated_tabletop(results, name, view):
 
 
 def test_known_failures_are_rejected_right_poses(world, detectors):
-    """Oracle: ground truth. The failures stated in the docs are what they say: with the score threshold off,
-    the best instance is the right pose, and its score is below the default threshold; no wrong pose is reported."""
+    """Oracle: ground truth. The failures stated in the docs are what they say: nothing is reported, the best
+    rejected hypothesis is the right pose and its score is below the default threshold; with the score threshold
+    off, the best instance (if any passes the other tests) is that right pose. No wrong pose is reported."""
     scene, frames = world
     for name, view in KNOWN_FAILURES:
         det = detectors[name]
-        assert det.detect(frames[view]).instances == []
-        best = det.detect(frames[view], min_score=0.0).instances[0]
-        rot, cen = pose_errors(det, best.T_scene_model, scene.object(name).T_world_object, OBJECTS[name][2])
-        assert rot < 5.0 and cen < 0.05 and best.score < det.match_settings.min_occlusion_score
+        res = det.detect(frames[view])
+        assert res.instances == [] and res.best_rejected is not None
+        T_true = scene.object(name).T_world_object
+        rot, cen = pose_errors(det, res.best_rejected.T_scene_model, T_true, OBJECTS[name][2])
+        assert rot < 5.0 and cen < 0.05 and res.best_rejected.score < det.match_settings.min_occlusion_score
+        for best in det.detect(frames[view], min_score=0.0).instances[:1]:
+            rot, cen = pose_errors(det, best.T_scene_model, T_true, OBJECTS[name][2])
+            assert rot < 5.0 and cen < 0.05 and best.score < det.match_settings.min_occlusion_score

@@ -256,3 +256,79 @@ def test_decoded_fields_are_views_on_the_payload():
     holder = np.frombuffer(raw, dtype=np.uint8)
     for name in got.names:
         assert np.shares_memory(got[name], holder), name
+
+
+def _random_fields(rng, n, extra):
+    fields = {}
+    for k, (dtype, count) in enumerate(extra):
+        dt = np.dtype(dtype)
+        if dt.kind == "f":
+            values = rng.normal(size=(n, count)).astype(dt)
+        else:
+            info = np.iinfo(dt)
+            values = rng.integers(info.min, info.max, size=(n, count), endpoint=True, dtype=dt)
+        fields[f"f{k}"] = values[:, 0] if count == 1 else values
+    return fields
+
+
+@given(n=st.integers(0, 40), seed=st.integers(0, 2**16), nan_every=st.sampled_from([0, 1, 3]),
+       coord=st.sampled_from(["float32", "float64"]),
+       extra=st.lists(st.tuples(st.sampled_from(_PLAIN_TYPES), st.integers(1, 3)), max_size=4),
+       dirty=st.booleans())
+def test_frames_of_records_take_one_copy_and_equal_rosbags_serialization(n, seed, nan_every, coord, extra, dirty):
+    """A frame whose fields are views on one buffer of records (here: decoded from a payload) is written with one
+    copy when its layout has no padding; either way the payload is rosbags' serialization byte for byte (is_dense
+    included), also when written over a reused buffer full of other bytes, and it decodes bit for bit."""
+    from mks.net.codec import _fresh_layout, packed_records, serialize_cloud
+    from mks.ros.pointcloud2 import serialize_pointcloud2
+
+    rng = np.random.default_rng(seed)
+    xyz = rng.uniform(-3, 3, size=(n, 3)).astype(coord)
+    if nan_every:
+        xyz[::nan_every, 1] = np.inf if seed % 2 else np.nan
+    columns = Frame.from_xyz(xyz, fields=_random_fields(rng, n, extra), frame_id="lidar")
+    payload, att = _encode(columns)
+    records, _ = decode_frame(bytes(payload), att)
+    plan = _fresh_layout(records)
+    step = plan[-1][1] if plan else 0
+    no_padding = sum(c * size for _, _, _, c, size in plan[:-1]) == step
+    assert (packed_records(records, plan) is not None) == (n >= 2 and no_padding)
+    # one array per field is not one buffer of records, unless the fields are x y z, columns of one (N, 3) block
+    assert (packed_records(columns, plan) is not None) == (n >= 2 and not extra)
+    expected = serialize_pointcloud2(columns, stamp_ns=42, frame_id="lidar")
+    separate = Frame({k: np.ascontiguousarray(columns[k]) for k in columns.names}, schema=columns.schema,
+                     frame_id="lidar")  # one contiguous array per field, as an npz file holds them
+    for frame in (columns, records, separate):
+        into = bytearray(rng.integers(0, 256, len(expected), dtype=np.uint8).tobytes()) if dirty else None
+        out = serialize_cloud(frame, stamp_ns=42, frame_id="lidar", into=into)
+        assert bytes(out) == expected
+        assert into is None or out is into
+    again, _ = decode_frame(*_encode(records))
+    _assert_same(columns, again)
+
+
+def test_a_buffer_of_another_size_is_not_written():
+    fr = _frame(n=20)
+    spare = bytearray(b"\xff" * 10)
+    payload, _ = _encode(fr, buffer=spare)
+    assert payload is not spare and spare == bytearray(b"\xff" * 10)
+
+
+@given(n=st.integers(0, 30), seed=st.integers(0, 2**16), big=st.booleans(),
+       extra=st.lists(st.tuples(st.sampled_from(_PLAIN_TYPES), st.integers(1, 2)), max_size=3))
+def test_payloads_of_either_byte_order_decode_to_the_frame(n, seed, big, extra):
+    """A PointCloud2 payload with big-endian data (as another ROS 2 publisher may send) decodes to the same
+    values as a little-endian one; oracle: the frame that was serialized."""
+    from mks.net.codec import Header, decode_payload
+    from mks.ros.pointcloud2 import MSGTYPE, to_pointcloud2
+    from mks.ros.typestore import typestore
+
+    rng = np.random.default_rng(seed)
+    xyz = rng.uniform(-3, 3, size=(n, 3)).astype(np.float32)
+    fr = Frame.from_xyz(xyz, fields=_random_fields(rng, n, extra), frame_id="lidar")
+    msg = to_pointcloud2(fr, stamp_ns=5, is_bigendian=big)
+    assert msg.is_bigendian == big
+    raw = bytes(typestore().serialize_cdr(msg, MSGTYPE))
+    header = Header("s", "lidar", 0, 5, "lidar", np.eye(4), np.eye(4), fr.schema, None, n, n)
+    got = decode_payload(raw, header)
+    _assert_same(fr, got)

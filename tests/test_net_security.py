@@ -151,6 +151,13 @@ params = {{ key = "mks/secure/a", connect = ["tls/127.0.0.1:{port}"], config = "
 """)
     st = StationProcess([str(spec), "--name", "secure", "--config", str(station_conf)], tmp_path / "s.log")
     try:
+        # The station delivers (seen over TLS with the CA) before the kernel starts: a loaded machine may take
+        # longer than the driver's wait to start a process.
+        trusting = open_session(SessionSettings(connect=(f"tls/127.0.0.1:{port}",), config=str(kernel_conf)))
+        try:
+            wait_token(trusting, "mks/secure/a/alive", proc=st, timeout=60)
+        finally:
+            trusting.close()
         with Kernel.load(tmp_path / "kernel.toml") as k:
             frame = k.acquire("a")
             want = read(tmp_path / "a.npz")

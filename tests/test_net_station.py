@@ -345,3 +345,73 @@ def test_two_drivers_on_one_endpoint_share_one_session(station, tmp_path):
         assert db.received > n
         db.close()
         assert key not in shared_sessions() and session.is_closed()
+
+
+class _SlowPublisher:
+    """A stand-in for a Zenoh publisher: records what it is given (a copy, as Zenoh takes one), slowly."""
+
+    key_expr = "mks/test/a"
+
+    def __init__(self, fail_on=()):
+        self.got, self.fail_on = [], set(fail_on)
+
+    def put(self, payload, *, attachment):
+        time.sleep(0.002)
+        if attachment in self.fail_on:
+            raise RuntimeError("session closed")
+        self.got.append((bytes(payload), attachment))
+
+
+def test_the_sender_puts_every_message_in_order_and_recycles_buffers():
+    from mks.sensors.station import _Sender
+
+    pub, lines = _SlowPublisher(fail_on={b"7"}), []
+    sender = _Sender(pub, name="test-sender", log=lines.append)
+    sent, seen = [], set()
+    for k in range(40):
+        buf = sender.spare()
+        if buf is not None:
+            assert len(buf) == 8 and id(buf) not in {id(p) for p, _ in sent[-2:]}  # never one still queued
+            seen.add(id(buf))
+        buf = buf if buf is not None else bytearray(8)
+        buf[:] = k.to_bytes(8, "little")
+        sender.send(buf, str(k).encode())
+        sent.append((buf, str(k).encode()))
+    sender.close()  # puts what is still queued
+    assert [a for _, a in pub.got] == [str(k).encode() for k in range(40) if k != 7]
+    assert all(p == int(a).to_bytes(8, "little") for p, a in pub.got)  # each payload as it was when sent
+    assert seen and len(lines) == 1 and "session closed" in lines[0]
+
+
+def test_an_in_process_station_sends_back_to_back_frames_in_order_and_bit_exact(tmp_path):
+    """Frames published faster than one at a time (the sender puts one while the next is encoded) all arrive,
+    in order, each equal to the file's points."""
+    from mks.net import SessionSettings
+    from mks.sensors.station import Station
+
+    spec = write_station_spec(tmp_path, {"a": (cloud(20_000, seed=5), 50.0)}, name="burst")
+    want = read(tmp_path / "a.npz")
+    port = free_port()
+    got = []
+    with Kernel.load(spec) as k:
+        station = Station(k, name="bu", session=SessionSettings(listen=(f"tcp/127.0.0.1:{port}",)))
+        with station:
+            session = client(port)
+            try:
+                sub = session.declare_subscriber(
+                    "mks/bu/a", lambda s: got.append(decode_frame(s.payload.to_bytes(), s.attachment.to_bytes())))
+                pub = station._served["a"].publisher
+                end = time.monotonic() + 20
+                while not pub.matching_status.matching and time.monotonic() < end:
+                    time.sleep(0.01)
+                for index in range(30):
+                    assert station.publish("a", index)
+                end = time.monotonic() + 20
+                while len(got) < 30 and time.monotonic() < end:
+                    time.sleep(0.02)
+                sub.undeclare()
+            finally:
+                session.close()
+    assert [h.seq for _, h in got] == list(range(30))
+    for frame, _ in got[::7]:
+        _same_fields(frame, want)

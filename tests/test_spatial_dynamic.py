@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, seed, strategies as st
+from hypothesis import given, seed, settings, strategies as st
 
 from _spatial_oracle import brute_spg
 from mks.errors import InputError
@@ -192,3 +192,149 @@ def test_batched_changes_equal_rebuild_with_transient_points_and_duplicates(rng)
         S = proximity_graph(np.array([live[i] for i in ids.tolist()]), m=5)
         assert np.array_equal(G.indptr, S.indptr) and np.array_equal(G.indices, S.indices)
         assert np.array_equal(G.data, S.data)
+
+
+# ------------------------------------------------------------------------- incremental rows (local repair)
+def _check_against_rebuild(graph, live, dim, m, T):
+    G, ids = graph.to_csr()
+    assert ids.tolist() == sorted(live)
+    X = np.array([live[i] for i in ids.tolist()], dtype=np.float64).reshape(-1, dim)
+    S = proximity_graph(X, m=m, threshold=T)
+    assert np.array_equal(G.indptr, S.indptr) and np.array_equal(G.indices, S.indices)
+    assert np.array_equal(G.data, S.data)
+    return G, ids, S
+
+
+@st.composite
+def local_churn(draw):
+    """A start set big enough that small batches take the local-repair path, then batches of 1-6 changes."""
+    dim = draw(st.integers(1, 3))
+    lattice = draw(st.booleans())
+    if lattice:  # ties and duplicates everywhere
+        val = st.integers(0, 4).map(lambda v: v / 4)
+    else:
+        val = st.floats(0, 1, allow_nan=False, width=32).map(float)
+    point = st.lists(val, min_size=dim, max_size=dim)
+    start = draw(st.lists(point, min_size=24, max_size=60))
+    batches = []
+    for _ in range(draw(st.integers(1, 8))):
+        batch = []
+        for _ in range(draw(st.integers(1, 6))):
+            if draw(st.booleans()):
+                batch.append(("insert", draw(point)))
+            else:
+                batch.append(("delete", draw(st.integers(0, 10**6))))
+        batches.append(batch)
+    return dim, np.array(start, dtype=np.float64).reshape(-1, dim), batches
+
+
+@seed(18)
+@settings(max_examples=40)
+@given(case=local_churn(), m=st.sampled_from([1, 2, 5, 12, 100, math.inf]),
+       T=st.sampled_from([math.inf, 0.0, 0.25, 0.6]), slack=st.integers(0, 3))
+def test_local_repair_equals_static_build_after_every_batch(case, m, T, slack):
+    """Batches of single inserts and deletes (some points inserted and deleted in one batch, copies of live
+    points, lattice ties, m above N): after every batch the CSR structure and weights equal a fresh build."""
+    dim, start, batches = case
+    graph = DynamicProximityGraph(dim, m=m, threshold=T, slack=slack)
+    live = {int(i): p for i, p in zip(graph.insert(start), start)}
+    graph.commit()
+    for batch in batches:
+        for kind, arg in batch:
+            if kind == "insert":
+                p = np.array(arg, dtype=np.float64)
+                live[int(graph.insert(p)[0])] = p
+            elif live:
+                keys = sorted(live)
+                victim = keys[arg % len(keys)]
+                graph.delete(victim)
+                del live[victim]
+        G, ids, S = _check_against_rebuild(graph, live, dim, m, T)
+        if len(ids):
+            j = len(ids) // 3
+            assert graph.neighbors(int(ids[j])).tolist() == ids[neighbor_lists(S)[j]].tolist()
+
+
+def test_local_repair_long_stream_with_clusters_and_outliers(rng):
+    """3,000 nodes (a dense cluster, a sparse cloud and far outliers with big radii), 12 batches of single
+    operations, m = 6 and a finite T: every batch equals the static build; the grid is rebuilt and retuned."""
+    dense = rng.normal(0.0, 0.05, (2000, 3))
+    sparse = rng.random((960, 3)) * 4
+    outliers = rng.random((40, 3)) * 60 - 30
+    P = np.concatenate([dense, sparse, outliers])
+    graph = DynamicProximityGraph(3, m=6, threshold=1.5, slack=2)
+    live = {int(i): p for i, p in zip(graph.insert(P), P)}
+    graph.commit()
+    for step in range(12):
+        for t in range(60):
+            kind = t % 3
+            p = (rng.normal(0.0, 0.05, 3) if kind == 0 else rng.random(3) * 4 if kind == 1
+                 else rng.random(3) * 60 - 30)
+            live[int(graph.insert(p)[0])] = p
+            victim = int(rng.choice(sorted(live)))
+            graph.delete(victim)
+            del live[victim]
+        _check_against_rebuild(graph, live, 3, 6, 1.5)
+
+
+def test_local_repair_with_many_copies_widens_rows(rng):
+    """Forty copies of one point among 400 lattice points: rows must hold whole tie groups (wider than
+    m + slack), inserts of more copies and deletes keep the graph equal to the static build."""
+    P = np.round(rng.random((400, 2)) * 6) / 6
+    P[:40] = [0.5, 0.5]
+    graph = DynamicProximityGraph(2, m=3, slack=1)
+    live = {int(i): p for i, p in zip(graph.insert(P), P)}
+    graph.commit()
+    for step in range(5):
+        for t in range(8):
+            p = np.array([0.5, 0.5]) if t % 2 else np.round(rng.random(2) * 6) / 6
+            live[int(graph.insert(p)[0])] = p
+            victim = int(rng.choice(sorted(live)))
+            graph.delete(victim)
+            del live[victim]
+        _check_against_rebuild(graph, live, 2, 3, math.inf)
+    assert graph._width > 4  # the tie groups widened the rows
+
+
+def test_local_repair_wide_keys_use_numpys_summation(rng):
+    """Nine key columns: distances are summed in numpy's pairwise order, so the weights stay bit-identical."""
+    P = rng.random((200, 9))
+    graph = DynamicProximityGraph(9, m=4, scale=np.linspace(0.5, 2.0, 9))
+    live = {int(i): p for i, p in zip(graph.insert(P), P)}
+    graph.commit()
+    for step in range(2):
+        for t in range(10):
+            p = rng.random(9)
+            live[int(graph.insert(p)[0])] = p
+            victim = int(rng.choice(sorted(live)))
+            graph.delete(victim)
+            del live[victim]
+        G, ids = graph.to_csr()
+        X = np.array([live[i] for i in ids.tolist()])
+        S = proximity_graph(X, m=4, scale=np.linspace(0.5, 2.0, 9))
+        assert np.array_equal(G.indptr, S.indptr) and np.array_equal(G.indices, S.indices)
+        assert np.array_equal(G.data, S.data)
+
+
+def test_single_point_insert_checks_and_slack_error():
+    graph = DynamicProximityGraph(3, m=2)
+    with pytest.raises(InputError, match="NaN"):
+        graph.insert(np.array([0.0, np.nan, 1.0]))
+    with pytest.raises(InputError):
+        DynamicProximityGraph(3, slack=-1)
+    assert graph.insert(np.zeros(3)).tolist() == [0]
+    assert len(graph) == 1
+    graph.delete(0)
+    assert len(graph) == 0 and graph.to_csr()[0].shape == (0, 0)
+
+
+def test_kernel_distances_bit_identical_to_numpy(rng):
+    """The compiled distance sums squares in numpy's order for every width (plain below 8 columns, pairwise
+    from 8), so the incremental graph's weights and ties match the static builder's exactly."""
+    from mks.spatial._incremental import pair_dist
+
+    for dim in range(1, 20):
+        X = rng.normal(size=(40, dim)) * 10.0 ** rng.integers(-3, 4, size=dim)
+        for i, j in rng.integers(0, 40, size=(30, 2)):
+            diff = X[j] - X[i]
+            assert pair_dist(X, int(i), int(j)) == np.sqrt((diff * diff).sum(-1)), dim

@@ -129,7 +129,9 @@ class Frame:
         self._shape = shape
         self.frame_id = str(frame_id)
         self.stamp = float(stamp)
-        self._T = _IDENTITY if T_frame_sensor is None else _readonly(check_transform(T_frame_sensor, "T_frame_sensor"))
+        # (the shared read-only identity, which derived frames pass on, needs no check)
+        self._T = (_IDENTITY if T_frame_sensor is None or T_frame_sensor is _IDENTITY
+                   else _readonly(check_transform(T_frame_sensor, "T_frame_sensor")))
         if source_index is not None:
             source_index = np.asarray(source_index, dtype=np.int64)
             if source_index.shape != (n,):

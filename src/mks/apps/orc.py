@@ -27,6 +27,7 @@ import numpy as np
 
 from mks.apps.orc_acquire import Acquired, acquire, configure_kernel
 from mks.apps.orc_detect import DetectOutcome, detect_object, detect_target
+from mks.apps.orc_door import door_entries
 from mks.apps.orc_evaluate import (classification_accuracy, describe_segments, evaluate_detections,
                                    evaluate_object, pose_error)
 from mks.apps.orc_models import POSED_OBJECTS, TRAINING_OBJECTS, prepare_models, prepare_object_models, \
@@ -35,6 +36,7 @@ from mks.apps.orc_report import build_report, format_report, render, write_repor
 from mks.errors import ConfigError, InputError
 from mks.frame import Frame
 from mks.progress import StageTimer
+from mks.transform import transform_points
 
 #: The object the demo looks for: its procedural mesh, its name in the scene and its class.
 TARGET = "drill"
@@ -102,8 +104,9 @@ class DemoSettings:
         small model found along a larger object is not reported.
     objects : tuple of str
         Further objects posed and reported (names of :data:`~mks.apps.orc_models.POSED_OBJECTS`): each on the
-        clusters classified as its class, then on every cluster; the door, which is no cluster, in the whole
-        filtered scene, always under the stricter test.
+        clusters classified as its class, then on every cluster; the door, which is no cluster, and its handle
+        by :func:`mks.models.door.detect_door` in the fused head cloud (reported as ``door`` and
+        ``door_handle``).
     sensors : DemoSensors
         The names of the spec's sensors the demo reads.
     """
@@ -192,8 +195,10 @@ def run_demo(out_dir: str | os.PathLike = "mks-demo", settings: DemoSettings | N
         classes = [str(c) for c in load_model(shapes_path).classes_]
         model = PPFModel.load(target_path)
         detector = PPFDetector().fit(model)
+        # The door has no PPF model: it is found by its depth step in the wall and its lever handle.
         others = {n: PPFModel.load(p) for n, p in
-                  prepare_object_models(Path(models_dir) if models_dir else out / "models", s.objects).items()}
+                  prepare_object_models(Path(models_dir) if models_dir else out / "models",
+                                        [o for o in s.objects if o != "door"]).items()}
 
     spec_path = Path(s.spec) if s.spec else bundled_spec()
     with Kernel.load(spec_path) as kernel:
@@ -205,19 +210,29 @@ def run_demo(out_dir: str | os.PathLike = "mks-demo", settings: DemoSettings | N
         # The classifier the demo trained lies in its output folder, outside the spec's: allow that folder.
         with allowed_paths([Path(shapes_path).resolve().parent]):
             acquired = acquire(kernel, s, timer)
+        if "door" in s.objects:  # the wall lies beyond the cropped work space: the fused cloud (cached)
+            fused = kernel.acquire(s.sensors.fused)
+            T_world_fused = acquired.T_world_base @ np.asarray(kernel.pose(fused.frame_id), dtype=np.float64)
+            fused_world = transform_points(T_world_fused, np.asarray(fused.xyz, dtype=np.float64))
     segments = describe_segments(acquired, classes)
 
     with timer.stage("detect"):
         outcome = detect_target(detector, acquired, segments, s)
         posed = []
         for name in s.objects:
+            if name == "door":
+                continue
             cls = POSED_OBJECTS[name][0]
             got = detect_object(PPFDetector().fit(others[name]), acquired, segments, s, cls=cls,
-                                whole_scene=name == "door", upright=name == "door",
-                                min_coverage=0.0 if name == "door" else s.min_cluster_coverage)
+                                min_coverage=s.min_cluster_coverage)
             posed.append((name, cls, got))
             for k in outcome.seconds:
                 outcome.seconds[k] += got.seconds[k]
+        door_rows = []
+        if "door" in s.objects:
+            vp = (acquired.T_world_base[:3, 3] if acquired.viewpoint is None
+                  else transform_points(acquired.T_world_frame, np.asarray(acquired.viewpoint)[None])[0])
+            door_rows = door_entries(fused_world, vp, acquired.truth)
 
     model_points = np.asarray(model.points, dtype=np.float64)
     entries = evaluate_detections(outcome.detections, acquired, s.target, model_points)
@@ -225,10 +240,11 @@ def run_demo(out_dir: str | os.PathLike = "mks-demo", settings: DemoSettings | N
         entries = [evaluate_object(outcome, acquired, s.target, s.target, model_points)]
     for name, cls, got in posed:
         pts = np.asarray(others[name].points, dtype=np.float64)
-        # The valve's hand wheel turns about the model's x axis, and the nozzle is a body of revolution about
-        # its x axis (its small bail handle aside): the symmetries their errors allow for.
+        # The nozzle is a body of revolution about its x axis (its thin handle aside); the valve's pipe and base
+        # plate fix its roll, so it gets the full rotation error.
         entries.append(evaluate_object(got, acquired, name, cls, pts,
-                                       axis=np.array([1.0, 0.0, 0.0]) if name in ("valve", "nozzle") else None))
+                                       axis=np.array([1.0, 0.0, 0.0]) if name == "nozzle" else None))
+    entries += door_rows
     report = build_report(s, spec_path, acquired, segments, entries, outcome.searched, dict(timer.seconds),
                           outcome.seconds)
     report["classification"] = classification_accuracy(segments, acquired)

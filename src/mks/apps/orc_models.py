@@ -80,26 +80,32 @@ class TrainingViews:
     descriptor: str = "ppf"
 
 
-def training_segments(*, views_per_class: int = 24, seed: int = 7, views: TrainingViews = TrainingViews()):
+def training_segments(*, views_per_class: int = 24, seed: int = 7, views: TrainingViews = TrainingViews(),
+                      threads: int = 2):
     """Simulated segments of each class of :data:`TRAINING_OBJECTS`, as the demo's pipeline would cut them.
+
+    ``threads`` classes are simulated at a time (at most the CPU count); the result does not depend on it.
 
     Returns
     -------
     clouds : list of ndarray, each shape (n, 3)
     labels : ndarray of str
     """
+    from mks.concurrency import thread_map
     from mks.geometry.filters import voxel_down_sample
     from mks.sim.stereo import StereoCamera
     from mks.sim.views import render_views
 
     sensor = StereoCamera(width=views.width, height=views.height, fx=views.focal, fy=views.focal)
-    clouds, labels = [], []
-    for k, (cls, (kind, name, params)) in enumerate(TRAINING_OBJECTS.items()):
+
+    def one_class(item):
+        k, (cls, (kind, name, params)) = item
         mesh = _training_mesh(kind, name, params)
         base = float(mesh.bounds[0, 2]) + views.base_cut
         frames = render_views(mesh, views_per_class, sensor=sensor, seed=seed + 101 * k,
                               elevation_deg=views.elevation_deg, distance=views.distance, cls=cls,
                               occluders=views.occluders)
+        out = []
         for v in frames:
             with np.errstate(invalid="ignore"):
                 keep = v.finite_mask() & (np.asarray(v["object"]) == 0) & (np.asarray(v.xyz)[:, 2] > base)
@@ -107,8 +113,16 @@ def training_segments(*, views_per_class: int = 24, seed: int = 7, views: Traini
                 continue
             pts = np.asarray(voxel_down_sample(v.select(keep), views.voxel_size)[0].xyz, dtype=np.float64)
             if len(pts) >= views.min_points:
-                clouds.append(pts)
-                labels.append(cls)
+                out.append(pts)
+        return cls, out
+
+    # Each class has its own seed, so the classes can be simulated side by side (ray casting and the numpy
+    # work release the interpreter); the result is in class order whatever the thread count.
+    done = thread_map(one_class, enumerate(TRAINING_OBJECTS.items()), threads=threads)
+    clouds, labels = [], []
+    for cls, out in done:
+        clouds += out
+        labels += [cls] * len(out)
     return clouds, np.array(labels)
 
 

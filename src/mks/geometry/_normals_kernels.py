@@ -96,6 +96,34 @@ def window_covariances(integral, r, valid, min_valid):  # pragma: no cover - com
 
 
 @numba.njit(cache=True, inline="always")
+def null_vector3(xx, xy, xz, yy, yz, zz, l0):  # pragma: no cover - compiled
+    """Unit null vector of ``A - l0 I``: the best-conditioned cross product of two of its rows (NaN if none)."""
+    a0 = xx - l0
+    b1 = yy - l0
+    c2 = zz - l0
+    bx = xy * yz - xz * b1
+    by = xz * xy - a0 * yz
+    bz = a0 * b1 - xy * xy
+    bn = bx * bx + by * by + bz * bz
+    cx = xy * c2 - xz * yz
+    cy = xz * xz - a0 * c2
+    cz = a0 * yz - xy * xz
+    cn = cx * cx + cy * cy + cz * cz
+    if cn > bn:
+        bx, by, bz, bn = cx, cy, cz, cn
+    cx = b1 * c2 - yz * yz
+    cy = yz * xz - xy * c2
+    cz = xy * yz - b1 * xz
+    cn = cx * cx + cy * cy + cz * cz
+    if cn > bn:
+        bx, by, bz, bn = cx, cy, cz, cn
+    nv = math.sqrt(bn)
+    if not nv > 1e-30:
+        return np.nan, np.nan, np.nan
+    return bx / nv, by / nv, bz / nv
+
+
+@numba.njit(cache=True, inline="always")
 def _eig_one(c, evals, evec, m):  # pragma: no cover - compiled
     """Closed-form eigen-decomposition of one symmetric 3x3 matrix (see ``mks.geometry.normals.eig_sym3``)."""
     scale = 0.0
@@ -130,32 +158,11 @@ def _eig_one(c, evals, evec, m):  # pragma: no cover - compiled
     l2 = q + 2.0 * p * math.cos(phi)
     l0 = q + 2.0 * p * math.cos(phi + 2.0 * math.pi / 3.0)
     l1 = 3.0 * q - l2 - l0
-    a0 = xx - l0
-    b1 = yy - l0
-    c2 = zz - l0
-    # Null vector of A - l0 I: the best-conditioned cross product of two of its rows.
-    bx = xy * yz - xz * b1
-    by = xz * xy - a0 * yz
-    bz = a0 * b1 - xy * xy
-    bn = bx * bx + by * by + bz * bz
-    cx = xy * c2 - xz * yz
-    cy = xz * xz - a0 * c2
-    cz = a0 * yz - xy * xz
-    cn = cx * cx + cy * cy + cz * cz
-    if cn > bn:
-        bx, by, bz, bn = cx, cy, cz, cn
-    cx = b1 * c2 - yz * yz
-    cy = yz * xz - xy * c2
-    cz = xy * yz - b1 * xz
-    cn = cx * cx + cy * cy + cz * cz
-    if cn > bn:
-        bx, by, bz, bn = cx, cy, cz, cn
-    nv = math.sqrt(bn)
     if not pz:  # isotropic: every direction is an eigenvector; z, deterministic
         vx, vy, vz = 0.0, 0.0, 1.0
-    elif nv > 1e-30:
-        vx, vy, vz = bx / nv, by / nv, bz / nv
     else:
+        vx, vy, vz = null_vector3(xx, xy, xz, yy, yz, zz, l0)
+    if not vx == vx:
         evals[m, 0] = max(l0, 0.0) * scale
         evals[m, 1] = max(l1, 0.0) * scale
         evals[m, 2] = max(l2, 0.0) * scale

@@ -14,13 +14,14 @@ distance of the neighbours to their least-squares plane, ``sqrt(λ0)``, is at mo
 from __future__ import annotations
 
 import numpy as np
-from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from mks.errors import InputError
 from mks.frame import Frame
 from mks.geometry import _normals_kernels as _kern
+from mks.geometry import _organized_kernels as _okern
 from mks.geometry._rows import column_mean, finite_rows
+from mks.spatial import _gridknn
 from mks.spatial.kdtree import build_tree, check_tree, record_build
 from mks.validation import as_points, check_int, check_positive
 
@@ -32,6 +33,10 @@ except ImportError:  # pragma: no cover - depends on the environment
 # Order of the six distinct covariance entries used throughout: xx xy xz yy yz zz.
 _PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
 _CHUNK = 1 << 16
+#: Clouds of at least this many points find their k nearest neighbours on a grid of cells, the covariance summed
+#: in the same scan (exact; no tree and no neighbour index array, see :mod:`mks.spatial._gridknn`), unless a
+#: tree is given or the cloud is too uneven for one cell size (then a k-d tree).
+GRID_MIN_POINTS = 4096
 
 
 # ------------------------------------------------------------------------------------------ eigen solver
@@ -103,6 +108,14 @@ def _knn_cov(pts: np.ndarray, k: int, radius: float | None, workers: int, tree=N
     """
     n = len(pts)
     out = np.empty((n, 6))
+    if tree is None and radius is None and n >= GRID_MIN_POINTS:
+        grid = _gridknn.build(pts, k)
+        if grid is not None and grid.suitable(k):
+            far = _gridknn.knn_covariances(grid, k, out)
+            del grid
+            if far.size:  # points far from the rest: their neighbours from a tree
+                out[far] = _knn_cov_rows(pts, far, k, workers)
+            return out
     if tree is None:
         tree, tree_pts = _knn_index(pts), pts
     # Query in a spatially coherent order (a k-d tree's leaf order): neighbouring queries then share tree
@@ -116,6 +129,16 @@ def _knn_cov(pts: np.ndarray, k: int, radius: float | None, workers: int, tree=N
         q = queries[lo:lo + _CHUNK]
         idx = _knn_query(tree, tree_pts[q], k, upper_bound=ub, workers=workers)
         out[q] = _kern.gather_cov(pts, idx, n)
+    return out
+
+
+def _knn_cov_rows(pts: np.ndarray, rows: np.ndarray, k: int, workers: int) -> np.ndarray:
+    """Covariance of the k nearest neighbours of the points ``pts[rows]`` only, through a k-d tree."""
+    tree = _knn_index(pts)
+    out = np.empty((len(rows), 6))
+    for lo in range(0, len(rows), _CHUNK):
+        idx = _knn_query(tree, pts[rows[lo:lo + _CHUNK]], k, workers=workers)
+        out[lo:lo + _CHUNK] = _kern.gather_cov(pts, idx, len(pts))
     return out
 
 
@@ -276,26 +299,12 @@ def organized_window_sizes(z: np.ndarray, *, window: int = 4, reference_depth: f
     metres and grows in proportion to depth (range noise grows with depth), at most ``max_window``; it never reaches past a depth discontinuity (neighbouring depths
     differing by more than ``max_depth_change`` times the depth), except that it is at least 1.
     """
-    valid = np.isfinite(z)
-    zz = np.where(valid, z, 0.0)
-    if depth_dependent:
-        r = np.rint(window * np.maximum(zz, 0.0) / reference_depth)
-    else:
-        r = np.full(z.shape, float(window))
-    r = np.clip(r, 1, max_window)
-    # Depth discontinuities: pixels whose right or lower neighbour's depth jumps by more than the threshold.
-    edge = np.zeros(z.shape, dtype=bool)
-    with np.errstate(invalid="ignore"):
-        dzx = np.abs(np.diff(z, axis=1)) > max_depth_change * np.fmin(z[:, 1:], z[:, :-1])
-        dzy = np.abs(np.diff(z, axis=0)) > max_depth_change * np.fmin(z[1:], z[:-1])
-    edge[:, 1:] |= dzx
-    edge[:, :-1] |= dzx
-    edge[1:] |= dzy
-    edge[:-1] |= dzy
-    if edge.any():
-        dist = ndimage.distance_transform_cdt(~edge, metric="chessboard")
-        r = np.minimum(r, np.maximum(dist, 1))
-    return r.astype(np.int64)
+    z = np.ascontiguousarray(z, dtype=np.float64)
+    if z.ndim != 2:
+        raise InputError(f"the depth image must have shape (H, W), got {z.shape}")
+    # One parallel numba pass for the sizes and the edges, then an exact chessboard chamfer transform.
+    return _okern.window_sizes(z, int(window), float(reference_depth), int(max_window), bool(depth_dependent),
+                               float(max_depth_change))
 
 
 def organized_covariances(xyz_image: np.ndarray, *, origin=(0.0, 0.0, 0.0), window: int = 4,
@@ -329,6 +338,53 @@ def organized_covariances(xyz_image: np.ndarray, *, origin=(0.0, 0.0, 0.0), wind
                                reference_depth=reference_depth, max_window=max_window,
                                depth_dependent=depth_dependent, max_depth_change=max_depth_change)
     return _kern.window_covariances(integral, np.ascontiguousarray(r, dtype=np.int64), valid, float(min_valid))
+
+
+def organized_normals(xyz_image: np.ndarray, *, origin=(0.0, 0.0, 0.0), viewpoint=None, window: int = 4,
+                      reference_depth: float = 1.0, max_window: int = 12, depth_dependent: bool = True,
+                      max_depth_change: float = 0.02, min_valid: float = 0.25) -> tuple[np.ndarray, np.ndarray]:
+    """Normals and surface variation of each pixel's image window (integral images), in one fused pass.
+
+    The normals of :func:`organized_covariances` followed by :func:`eig_sym3` and the orientation, without the
+    (H*W, 6) and (H*W, 3) temporaries: the integral image is summed in row blocks (one per thread) and the
+    smallest eigenpair found by Newton's method on the characteristic polynomial, so the two agree to about
+    1e-6 (rounding). Every operation is float64; the results are rounded once to float32, whose 7 digits are
+    far below the noise of any window normal.
+
+    Parameters
+    ----------
+    xyz_image : ndarray, shape (H, W, 3)
+        Organized locations in metres; NaN = no return.
+    origin : array_like, shape (3,)
+        Sensor position, for the ranges that scale the windows.
+    viewpoint : array_like, shape (3,), optional
+        Normals are flipped toward it; default ``origin``.
+    window, reference_depth, max_window, depth_dependent, max_depth_change, min_valid
+        See :func:`organized_covariances`.
+
+    Returns
+    -------
+    normals : ndarray, shape (H*W, 3), float32
+        Unit normals; NaN where the window is too empty or degenerate.
+    curvature : ndarray, shape (H*W,), float32
+        ``min(λ0 / (λ0 + λ1 + λ2), 1)``; NaN with the normal (or where the window covariance is zero).
+    """
+    img = np.asarray(xyz_image, dtype=np.float64)
+    if img.ndim != 3 or img.shape[2] != 3:
+        raise InputError(f"organized locations must have shape (H, W, 3), got {img.shape}")
+    h, w, _ = img.shape
+    img = np.ascontiguousarray(img)
+    origin = np.asarray(origin, dtype=np.float64).reshape(3)
+    vp = origin if viewpoint is None else np.asarray(viewpoint, dtype=np.float64)
+    if vp.shape != (3,) or not np.isfinite(vp).all():
+        raise InputError(f"viewpoint must be 3 finite numbers, got {viewpoint!r}")
+    valid, rng, centre = _kern.organized_prepare(img, origin)
+    if not valid.any():
+        return np.full((h * w, 3), np.nan, np.float32), np.full(h * w, np.nan, np.float32)
+    integral = _okern.integral(img, valid, centre)
+    r = organized_window_sizes(rng, window=window, reference_depth=reference_depth, max_window=max_window,
+                               depth_dependent=depth_dependent, max_depth_change=max_depth_change)
+    return _okern.window_normals(integral, r, valid, float(min_valid), img.reshape(h * w, 3), vp)
 
 
 # ------------------------------------------------------------------------------------------- frame API
@@ -383,6 +439,14 @@ def estimate_normals(frame: Frame, *, k: int | None = None, radius: float | None
         raise InputError("estimate_normals: the frame is empty")
     if not frame.finite_mask().any():
         raise InputError(f"estimate_normals: all {frame.n} points are NaN or inf")
+    if k is None and radius is None and frame.is_organized:
+        # Image windows: one fused pass gives the float32 normals and curvature directly.
+        pts = as_points(frame, nan="keep", name="frame")
+        nrm, curv = organized_normals(pts.reshape(frame.shape + (3,)), origin=frame.sensor_origin,
+                                      viewpoint=frame.sensor_origin if viewpoint is None else viewpoint,
+                                      **organized_kw)
+        return frame.with_fields({"normal_x": nrm[:, 0], "normal_y": nrm[:, 1], "normal_z": nrm[:, 2],
+                                  "curvature": curv})
     pts, cov = _frame_covariances(frame, k, radius, max_nn, organized_kw, tree)
     evals, normals = eig_sym3(cov)
     normals = _orient(normals, pts, frame.sensor_origin if viewpoint is None else viewpoint)

@@ -29,6 +29,7 @@ import numpy as np
 
 from mks.errors import InputError
 from mks.frame import Frame
+from mks.geometry import _organized_kernels as _okern
 
 # Bits of the edge image of :func:`organized_edges`.
 EDGE_DEPTH = 1
@@ -482,42 +483,47 @@ def _find(parent, i):
 
 @numba.njit(cache=True)
 def _components(valid, right, down):
-    """Union-find over the 4-neighbour graph; returns labels (H, W) int32 numbered in raster order, -1 invalid."""
+    """Union-find over the 4-neighbour graph; returns labels (H, W) int32 numbered in raster order, -1 invalid.
+
+    One raster pass links each pixel to its left or upper neighbour (a union only when it connects to both), so
+    that every parent precedes its child and each component's root is its first pixel; a second raster pass
+    then resolves each pixel's root in O(1) (its parent's root is already resolved) and numbers the roots.
+    """
     h, w = valid.shape
-    parent = np.arange(h * w, dtype=np.int32)
+    parent = np.empty(h * w, dtype=np.int32)
     for r in range(h):
         for c in range(w):
-            if not valid[r, c]:
-                continue
             i = r * w + c
-            if c > 0 and right[r, c - 1] and valid[r, c - 1]:
-                a = _find(parent, i - 1)
-                b = _find(parent, i)
-                if a != b:
-                    if a < b:
-                        parent[b] = a
-                    else:
-                        parent[a] = b
-            if r > 0 and down[r - 1, c] and valid[r - 1, c]:
-                a = _find(parent, i - w)
-                b = _find(parent, i)
-                if a != b:
-                    if a < b:
-                        parent[b] = a
-                    else:
-                        parent[a] = b
-    labels = np.full((h, w), -1, dtype=np.int32)
-    root_label = np.full(h * w, -1, dtype=np.int32)
-    nxt = 0
-    for r in range(h):
-        for c in range(w):
+            parent[i] = i
             if not valid[r, c]:
                 continue
-            root = _find(parent, r * w + c)
-            if root_label[root] < 0:
-                root_label[root] = nxt
+            left = c > 0 and right[r, c - 1] and valid[r, c - 1]
+            up = r > 0 and down[r - 1, c] and valid[r - 1, c]
+            if left and up:
+                a = _find(parent, i - 1)
+                b = _find(parent, i - w)
+                if a < b:
+                    parent[b] = a
+                    parent[i] = a
+                else:
+                    parent[a] = b
+                    parent[i] = b
+            elif left:
+                parent[i] = parent[i - 1]
+            elif up:
+                parent[i] = parent[i - w]
+    labels = np.full((h, w), -1, dtype=np.int32)
+    flat = labels.reshape(h * w)
+    nxt = 0
+    for i in range(h * w):
+        if parent[i] == i:
+            if valid.flat[i]:
+                flat[i] = nxt
                 nxt += 1
-            labels[r, c] = root_label[root]
+            continue
+        root = parent[parent[i]]
+        parent[i] = root
+        flat[i] = flat[root]
     return labels
 
 
@@ -565,22 +571,30 @@ def relabel_by_size(labels: np.ndarray, *, min_size: int = 1, max_size: int | No
     -------
     ndarray, same shape, int32
     """
-    flat = np.asarray(labels).reshape(-1)
-    out = np.full(flat.shape, -1, dtype=np.int32)
-    sel = flat >= 0
-    if not sel.any():
-        return out.reshape(np.shape(labels))
-    sizes = np.bincount(flat[sel])
-    keep = sizes >= max(int(min_size), 1)
-    if max_size is not None:
-        keep &= sizes <= int(max_size)
-    # Stable sort of -size keeps the raster order among equal sizes.
-    order = np.argsort(-sizes, kind="stable")
-    order = order[keep[order]]
-    new = np.full(sizes.shape, -1, dtype=np.int32)
-    new[order] = np.arange(order.size, dtype=np.int32)
-    out[sel] = new[flat[sel]]
-    return out.reshape(np.shape(labels))
+    arr = np.asarray(labels)
+    flat = np.ascontiguousarray(arr.reshape(-1))
+    if flat.dtype.kind not in "iu":
+        raise InputError(f"labels must be integers, got dtype {flat.dtype}")
+    # One numba pass for the sizes, a stable sort of the sizes, one pass for the new ids.
+    out = _okern.relabel_by_size(flat.astype(np.int64, copy=False) if flat.dtype.kind == "u" else flat,
+                                 int(min_size), -1 if max_size is None else int(max_size))
+    return out.reshape(arr.shape)
+
+
+def normal_planes(frame: Frame, normals: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The normal components ``(nx, ny, nz)``, each (N,), of ``normals`` (N, 3) or of the frame's normal fields.
+
+    Views, in the dtype they have; an :class:`~mks.errors.InputError` when neither is there or the shape is wrong.
+    """
+    if normals is not None:
+        normals = np.asarray(normals)
+        if normals.shape != (frame.n, 3):
+            raise InputError(f"normals must have shape ({frame.n}, 3), got {normals.shape}")
+        return normals[:, 0], normals[:, 1], normals[:, 2]
+    if frame.has_normals:
+        return tuple(np.asarray(frame[c]) for c in ("normal_x", "normal_y", "normal_z"))
+    raise InputError("this comparator needs normals: estimate them first "
+                     "(mks.geometry.normals.estimate_normals) or pass normals=")
 
 
 def comparator_graph(view: OrganizedView, comparators: Sequence) -> tuple[np.ndarray, np.ndarray]:

@@ -10,17 +10,16 @@ normals agree with the plane's.
 from __future__ import annotations
 
 import dataclasses
+import warnings
 
 import numba
 import numpy as np
-from scipy import ndimage
 from scipy.spatial import ConvexHull, QhullError
 
 from mks.errors import InputError
 from mks.frame import Frame
-from mks.geometry._rows import column_mean
-from mks.geometry.organized import (OrganizedView, PlaneComparator, comparator_graph, connected_components,
-                                    relabel_by_size)
+from mks.geometry import _organized_kernels as _ok
+from mks.geometry.organized import connected_components, normal_planes, relabel_by_size, require_organized
 from mks.geometry.segments import label_moments
 
 
@@ -165,9 +164,14 @@ def dot3(p: np.ndarray, v: np.ndarray) -> np.ndarray:
 def _plane_basis(normal: np.ndarray) -> np.ndarray:
     """Two unit vectors (2, 3) spanning the plane orthogonal to ``normal``."""
     a = np.eye(3)[np.argmin(np.abs(normal))]
-    u = np.cross(normal, a)
+    u = _cross3(normal, a)
     u /= np.linalg.norm(u)
-    return np.stack([u, np.cross(normal, u)])
+    return np.stack([u, _cross3(normal, u)])
+
+
+def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.cross`` of two 3-vectors, term for term (np.cross costs ~50 us of argument handling per call)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
 def convex_hull_polygon(points: np.ndarray, model: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -334,17 +338,23 @@ def _models_from_moments(centroids, covs, origin) -> tuple[np.ndarray, np.ndarra
 
 
 def _organized_planes(frame: Frame, s: PlaneSettings, normals) -> tuple[np.ndarray, list[PlaneRegion]]:
+    h, w = require_organized(frame, "organized plane segmentation")
     frame, normals = with_normals(frame, normals)
-    view = OrganizedView(frame, normals=normals, method="organized plane segmentation")
-    comp = PlaneComparator(angular_threshold=s.angular_threshold, distance_threshold=s.distance_threshold)
-    right, down = comparator_graph(view, [comp])
-    cc = connected_components(view.valid & np.isfinite(view.normals[0]), right, down).reshape(-1)
+    # The plane-comparator graph (float32, as PlaneComparator) and its components, in numba passes.
+    nx, ny, nz = normal_planes(frame, normals)
+    xyz, r2, valid = _ok.centred_planes(*(np.asarray(frame[c], dtype=np.float32) for c in ("x", "y", "z")),
+                                        np.asarray(frame.sensor_origin, dtype=np.float64), h, w)
+    part, right, down = _ok.plane_graph(xyz, r2, valid, *(np.ascontiguousarray(c, dtype=np.float32)
+                                                          for c in (nx, ny, nz)),
+                                        np.float32(np.cos(s.angular_threshold)), np.float32(s.distance_threshold),
+                                        True)
+    cc = connected_components(part, right[:, :max(w - 1, 0)], down[:max(h - 1, 0)]).reshape(-1)
     cc = relabel_by_size(cc, min_size=s.min_inliers)
     pts = np.asarray(frame.xyz, dtype=np.float64)
     n_cc = int(cc.max()) + 1
     origin = np.asarray(frame.sensor_origin, dtype=np.float64)
     if n_cc == 0:
-        return _finish(frame, cc, s, organized=True)
+        return _finish(frame, cc, s, organized=True, pts=pts)
     _, cents, covs = _moments(pts, cc, n_cc)
     models, curv = _models_from_moments(cents, covs, origin)
     # Components that are not flat enough are not planes; coplanar ones are merged (largest first).
@@ -362,84 +372,107 @@ def _organized_planes(frame: Frame, s: PlaneSettings, normals) -> tuple[np.ndarr
     labels = np.where(cc >= 0, mapping[np.maximum(cc, 0)], -1).astype(np.int32)
     labels = relabel_by_size(labels, min_size=s.min_inliers)
     if s.refine and (labels >= 0).any():
-        n_l = int(labels.max()) + 1
-        _, cents, covs = _moments(pts, labels, n_l)
-        models, _ = _models_from_moments(cents, covs, origin)
-        labels = _refine(view, pts, normals, labels, models, s)
-    return _finish(frame, labels, s, organized=True)
+        if not np.array_equal(labels, cc):  # otherwise the models are those of the components
+            n_l = int(labels.max()) + 1
+            _, cents, covs = _moments(pts, labels, n_l)
+            models, _ = _models_from_moments(cents, covs, origin)
+        labels = _refine((h, w), r2, valid, pts, (nx, ny, nz), labels, models, s)
+    return _finish(frame, labels, s, organized=True, pts=pts)
 
 
-def _refine(view: OrganizedView, pts, normals, labels, models, s: PlaneSettings, margin: int = 16) -> np.ndarray:
-    """Grow each plane over the connected, unassigned pixels lying on its model, near its bounding box."""
-    h, w = view.shape
-    lab = labels.reshape(h, w).copy()
-    p_img = pts.reshape(h, w, 3)
-    n_img = np.asarray(normals, dtype=np.float64).reshape(h, w, 3)
-    r2 = np.where(view.valid, view.range2, np.inf)
-    cos_t = np.cos(s.refine_angle)
-    boxes = ndimage.find_objects(lab + 1)
-    with np.errstate(invalid="ignore"):
-        for k, model in enumerate(models):
-            box = boxes[k]
-            if box is None:
-                continue
-            rs = slice(max(box[0].start - margin, 0), min(box[0].stop + margin, h))
-            cs = slice(max(box[1].start - margin, 0), min(box[1].stop + margin, w))
-            sub = lab[rs, cs]
-            dist = np.abs(dot3(p_img[rs, cs], model[:3]) + model[3])
-            cos = dot3(n_img[rs, cs], model[:3])
-            ok = (dist < s.refine_distance * r2[rs, cs]) & ~(cos < cos_t)
-            mine = sub == k
-            comp, _ = ndimage.label((ok & (sub < 0)) | mine)
-            touched = np.zeros(int(comp.max()) + 1, dtype=bool)
-            touched[comp[mine]] = True
-            touched[0] = False
-            sub[touched[comp] & (sub < 0)] = k
+def _refine(shape, range2, valid, pts, normals, labels, models, s: PlaneSettings, margin: int = 16) -> np.ndarray:
+    """Grow each plane over the connected, unassigned pixels lying on its model, near its bounding box.
+
+    A flood fill per plane, in label order, inside the plane's bounding box grown by ``margin`` pixels: the
+    unassigned 4-neighbours within ``refine_distance`` (times the squared range) of the model whose normals are
+    within ``refine_angle`` of it (or unknown) join it (numba, ``_organized_kernels.refine_planes``).
+    """
+    h, w = shape
+    lab = np.ascontiguousarray(labels.reshape(h, w), dtype=np.int32).copy()
+    r2 = np.where(valid, range2, np.float32(np.inf))
+    boxes = _ok.label_boxes(lab, len(models), margin)
+    nx, ny, nz = normals
+    _ok.refine_planes(lab, pts, nx, ny, nz, r2, np.ascontiguousarray(models, dtype=np.float64), boxes,
+                      float(s.refine_distance), float(np.cos(s.refine_angle)))
     return lab.reshape(-1)
 
 
 def label_boundaries(labels_image: np.ndarray) -> np.ndarray:
     """Pixels (H, W) bool of labelled regions (>= 0) with a 4-neighbour of another label or on the image border."""
-    lab = labels_image
-    edge = np.zeros(lab.shape, dtype=bool)
-    edge[0, :] = edge[-1, :] = True
-    edge[:, 0] = edge[:, -1] = True
-    dx = lab[:, 1:] != lab[:, :-1]
-    dy = lab[1:, :] != lab[:-1, :]
-    edge[:, 1:] |= dx
-    edge[:, :-1] |= dx
-    edge[1:, :] |= dy
-    edge[:-1, :] |= dy
-    return edge & (lab >= 0)
+    lab = np.asarray(labels_image)
+    if lab.ndim != 2:
+        raise InputError(f"a label image must have shape (H, W), got {lab.shape}")
+    return _ok.label_boundaries(np.ascontiguousarray(lab))
 
 
-def _finish(frame: Frame, labels: np.ndarray, s: PlaneSettings, *, organized: bool
+def _finish(frame: Frame, labels: np.ndarray, s: PlaneSettings, *, organized: bool, pts: np.ndarray | None = None
             ) -> tuple[np.ndarray, list[PlaneRegion]]:
     """Renumber planes by size (dropping those under ``min_inliers`` or past ``max_planes``) and describe them."""
     labels = relabel_by_size(labels, min_size=s.min_inliers)
     labels[labels >= s.max_planes] = -1
     n_planes = int(labels.max()) + 1 if labels.size else 0
-    order = np.argsort(labels, kind="stable")
-    starts = np.searchsorted(labels[order], np.arange(n_planes + 1))
+    # The rows of each plane, ascending: a counting sort (a stable argsort of the labels).
+    order, starts = _ok.group_rows(labels, n_planes)
     border = None
     if organized:
         border = label_boundaries(labels.reshape(frame.shape)).reshape(-1)
-    pts = np.asarray(frame.xyz, dtype=np.float64)
+    if pts is None:
+        pts = np.asarray(frame.xyz, dtype=np.float64)
     origin = frame.sensor_origin
+    fits, cols = _fit_groups(pts, order, starts, origin)
     planes = []
     for k in range(n_planes):
         idx = order[starts[k]:starts[k + 1]]  # ascending: the sort is stable
-        p = pts[idx]
-        model, curv, rms = fit_plane_lsq(p, origin)
+        model, curv, rms = fits[k]
         if organized:
             boundary = idx[border[idx]]
             # The convex hull of a region is the hull of its border pixels: far fewer points for qhull.
             hull, _ = convex_hull_polygon(pts[boundary], model)
         else:
-            hull, hv = convex_hull_polygon(p, model)
+            hull, hv = convex_hull_polygon(pts[idx], model)
             boundary = idx[hv]
-        planes.append(PlaneRegion(model, idx, column_mean(p), curv, rms, boundary, hull))
+        centroid = np.array([cols[j, starts[k]:starts[k + 1]].mean() for j in range(3)])
+        planes.append(PlaneRegion(model, idx, centroid, curv, rms, boundary, hull))
     return labels, planes
+
+
+def _fit_groups(pts: np.ndarray, order: np.ndarray, starts: np.ndarray, viewpoint
+                ) -> tuple[list[tuple[np.ndarray, float, float]], np.ndarray]:
+    """:func:`fit_plane_lsq` of every group of rows ``order[starts[k]:starts[k+1]]`` in one numba pass, and the
+    groups' coordinates (3, M) in that order.
+
+    The moments of each group are taken about the same centre, in the same order, as ``fit_plane_lsq`` on the
+    group's points takes them, so that the fits are the same to the bit.
+    """
+    k = len(starts) - 1
+    centres = np.zeros((k, 3))
+    for g in range(k):
+        n = starts[g + 1] - starts[g]
+        sample = pts[order[starts[g]:starts[g + 1]:max(1, n // 1000)]]
+        with np.errstate(invalid="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            centres[g] = np.nan_to_num(np.nanmean(sample, axis=0)) if len(sample) else 0.0
+    cnt, s1, s2, cols = _ok.group_moments(np.ascontiguousarray(pts, dtype=np.float64), order,
+                                          np.asarray(starts, dtype=np.int64), centres)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = s1 / cnt[:, None]
+        m2 = s2 / cnt[:, None]
+    cov = np.empty((k, 3, 3))
+    for c, (i, j) in enumerate(((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))):
+        cov[:, i, j] = cov[:, j, i] = m2[:, c] - mean[:, i] * mean[:, j]
+    cen = mean + centres
+    vp = np.zeros(3) if viewpoint is None else np.asarray(viewpoint, dtype=np.float64)
+    fits = []
+    for g in range(k):
+        evals, evecs = np.linalg.eigh(cov[g])
+        n = evecs[:, 0]
+        c = cen[g]
+        if n @ (vp - c) < 0:
+            n = -n
+        total = evals.sum()
+        curv = float(max(evals[0], 0.0) / total) if total > 0 else 0.0
+        fits.append((np.r_[n, -n @ c], curv, float(np.sqrt(max(evals[0], 0.0)))))
+    return fits, cols
 
 
 def _ransac_planes(frame: Frame, s: PlaneSettings, finite: np.ndarray, normals

@@ -387,30 +387,57 @@ def _required_iterations(inlier_ratio: float, n_min: int, confidence: float) -> 
     return math.log(1 - confidence) / math.log1p(-w)
 
 
-@numba.njit(cache=True)
-def _plane_costs(pts, M, t, nrm, cos_min, use_normals, bound):  # pragma: no cover - compiled
+#: Hypotheses one thread scores together, a block of points at a time (the block stays in cache for all).
+_TILE = 8
+_BLOCK = 1024
+
+
+@numba.njit(cache=True, parallel=True)
+def _plane_costs(pts, M, t, nrm, cos_min, use_normals, bound, threads=1):  # pragma: no cover - compiled
     """MSAC cost of each plane hypothesis; stops summing (cost inf) once it exceeds ``bound``, which is exact
-    for finding the best hypothesis because the cost only grows."""
+    for finding the best hypothesis because the cost only grows.
+
+    Tiles of hypotheses run in parallel; each hypothesis still sums its points in order, one block at a time,
+    and is checked against ``bound`` after every block, so the costs do not depend on the thread count.
+    """
     nb, n = M.shape[0], pts.shape[0]
     cost = np.full(nb, np.inf)
     t2 = t * t
-    for b in range(nb):
-        a, bb, c, d = M[b, 0], M[b, 1], M[b, 2], M[b, 3]
-        s = 0.0
+    # Batches are small (8 hypotheses on a 250k-point cloud): tiles small enough to give every thread one.
+    size = max(1, min(_TILE, (nb + threads - 1) // threads))
+    n_tiles = (nb + size - 1) // size
+    for tile in numba.prange(n_tiles):
+        lo = tile * size
+        hi = min(nb, lo + size)
+        s = np.zeros(hi - lo)
+        alive = np.ones(hi - lo, np.bool_)
+        n_alive = hi - lo
         i = 0
-        while i < n:
-            stop = min(n, i + 1024)
-            for j in range(i, stop):
-                r = abs(a * pts[j, 0] + bb * pts[j, 1] + c * pts[j, 2] + d)
-                ok = r <= t
-                if ok and use_normals:
-                    ok = abs(a * nrm[j, 0] + bb * nrm[j, 1] + c * nrm[j, 2]) >= cos_min
-                s += r * r if ok else t2
+        while i < n and n_alive > 0:
+            stop = min(n, i + _BLOCK)
+            for h in range(hi - lo):
+                if not alive[h]:
+                    continue
+                a, bb, c, d = M[lo + h, 0], M[lo + h, 1], M[lo + h, 2], M[lo + h, 3]
+                acc = s[h]
+                if use_normals:
+                    for j in range(i, stop):
+                        r = abs(a * pts[j, 0] + bb * pts[j, 1] + c * pts[j, 2] + d)
+                        ok = (r <= t) & (abs(a * nrm[j, 0] + bb * nrm[j, 1] + c * nrm[j, 2]) >= cos_min)
+                        acc += r * r if ok else t2
+                else:
+                    for j in range(i, stop):
+                        # min(r, t)**2 is r*r for an inlier and t*t otherwise, without a branch.
+                        r = min(abs(a * pts[j, 0] + bb * pts[j, 1] + c * pts[j, 2] + d), t)
+                        acc += r * r
+                s[h] = acc
+                if acc > bound:
+                    alive[h] = False
+                    n_alive -= 1
             i = stop
-            if s > bound:
-                break
-        if s <= bound:
-            cost[b] = s
+        for h in range(hi - lo):
+            if alive[h] and s[h] <= bound:
+                cost[lo + h] = s[h]
     return cost
 
 
@@ -428,7 +455,8 @@ def _costs(spec, M, pts, nrm, threshold, max_angle, bound):
     if spec is _Plane:
         dummy = nrm if nrm is not None else pts[:1]
         cos_min = math.cos(max_angle) if max_angle is not None else 0.0
-        return _plane_costs(pts, M, float(threshold), dummy, cos_min, max_angle is not None, bound)
+        return _plane_costs(pts, M, float(threshold), dummy, cos_min, max_angle is not None, bound,
+                            numba.get_num_threads())
     r = spec.residuals(M, pts)
     inl = r <= threshold
     if max_angle is not None:

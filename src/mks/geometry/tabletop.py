@@ -29,8 +29,9 @@ from mks.frame import Frame
 from mks.geometry._rows import finite_rows
 from mks.geometry.clustering import EuclideanClustering
 from mks.geometry.joining import JoinSettings, join_segments
-from mks.geometry.organized import (ConvexityComparator, EuclideanComparator, OrganizedView, neighbour_pairs,
-                                    segment_organized)
+from mks.geometry import _organized_kernels as _ok
+from mks.geometry.organized import (ConvexityComparator, EuclideanComparator, OrganizedView, connected_components,
+                                    neighbour_pairs, relabel_by_size, segment_organized)
 from mks.geometry.planes import PlaneRegion, PlaneSettings, segment_planes, with_normals
 from mks.geometry.segments import Segmentation, describe
 
@@ -150,7 +151,8 @@ def segment_tabletop(frame: Frame, settings: TabletopSettings | None = None, *,
             above[idx[ok]] = True
             heights[idx[ok]] = np.fmin(heights[idx[ok]], h[ok])
         cand = above
-    levels = _stack_levels(pts, support, others, s)
+    # Only candidate points take part in the clustering: the stack levels are needed for them alone.
+    levels = _stack_levels(pts, support, others, s, cand)
     clusters = _cluster(frame, cand, normals, levels, s)
     if s.joining is not None and support:
         # What hides a gap may be any observed point: the support planes and the other clusters included.
@@ -180,16 +182,22 @@ def stack_planes(support: list[PlaneRegion], others: list[PlaneRegion], settings
     return out
 
 
-def _stack_levels(pts: np.ndarray, support, others, s: TabletopSettings) -> np.ndarray:
-    """Per stack plane and point: 0 away from it, 1 at or below its level, 2 above it; shape (S, N), int8."""
+def _stack_levels(pts: np.ndarray, support, others, s: TabletopSettings, where: np.ndarray | None = None
+                  ) -> np.ndarray:
+    """Per stack plane and point: 0 away from it, 1 at or below its level, 2 above it; shape (S, N), int8.
+
+    Only the points of ``where`` (N,) bool, finite ones (default: all finite ones) are coded; the others are 0.
+    """
     stacks = stack_planes(support, others, s)
     levels = np.zeros((len(stacks), len(pts)), dtype=np.int8)
-    finite = finite_rows(pts)
+    if not stacks:
+        return levels
+    idx = np.flatnonzero(finite_rows(pts) if where is None else where)
+    sub = pts[idx]
     for k, p in enumerate(stacks):
-        near = finite.copy()
-        near[near] = p.contains(pts[near], margin=s.stack_margin)
-        h = p.distance(pts[near])
-        levels[k, near] = np.where(h > s.stack_tolerance, 2, 1)
+        near = p.contains(sub, margin=s.stack_margin)
+        h = p.distance(sub[near])
+        levels[k, idx[near]] = np.where(h > s.stack_tolerance, 2, 1)
     return levels
 
 
@@ -212,6 +220,17 @@ class _StackComparator:
 
 def _cluster(frame: Frame, cand: np.ndarray, normals: np.ndarray, levels: np.ndarray, s: TabletopSettings
              ) -> np.ndarray:
+    if frame.is_organized and s.concave_threshold is None:
+        # The Euclidean and stack comparators and their components in numba passes (float32, as the
+        # comparators compute them); only candidate pixels take part.
+        h, w = frame.shape
+        xyz, r2, valid = _ok.centred_planes(*(np.asarray(frame[c], dtype=np.float32) for c in ("x", "y", "z")),
+                                            np.asarray(frame.sensor_origin, dtype=np.float64), h, w)
+        take = valid & cand.reshape(h, w)
+        right, down = _ok.euclid_graph(xyz, r2, take, np.float32(s.cluster_tolerance), True,
+                                       np.ascontiguousarray(levels, dtype=np.int8))
+        lab = connected_components(take, right[:, :max(w - 1, 0)], down[:max(h - 1, 0)]).reshape(-1)
+        return relabel_by_size(lab, min_size=s.min_cluster_size, max_size=s.max_cluster_size)
     if frame.is_organized:
         comps = [EuclideanComparator(distance_threshold=s.cluster_tolerance)]
         if len(levels):

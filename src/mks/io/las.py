@@ -64,12 +64,59 @@ def _check_las_header(p) -> None:
         raise FormatError(p, f"the LAZ header declares {count} points of {record} bytes, more than "
                           f"{ratio:g} times the {size - offset} compressed bytes the file holds "
                           "(ReadLimits.max_compression_ratio)")
+    if compressed:
+        _check_laszip_vlr(p, head, header_size, n_vlr, offset, record)
     if compressed and size - offset >= 8:
         _check_laz_chunk_table(p, size, offset, count)
     if not compressed and count * record > size - offset:
         raise FormatError(p, f"truncated: the LAS header declares {count} points of {record} bytes, the file "
                           f"holds {size - offset} bytes of point data")
 
+
+
+_LASZIP_USER_ID = b"laszip encoded"
+_LASZIP_RECORD_ID = 22204
+_VARIABLE_CHUNKS = 0xFFFFFFFF
+
+
+def _check_laszip_vlr(p, head: bytes, header_size: int, n_vlr: int, offset: int, record: int) -> None:
+    """Check the LASzip record (the compressor's settings) before the decompressor allocates for them.
+
+    The record declares the chunk size (points per chunk, or ``0xFFFFFFFF`` for chunks of variable size) and the
+    items of each point with their byte sizes. A chunk size of zero, items whose sizes do not add up to the point
+    record length, or a record too short for its items is corrupt.
+    """
+    import struct
+
+    with open(p, "rb") as fh:
+        fh.seek(header_size)
+        at = header_size
+        for _ in range(n_vlr):
+            vh = fh.read(54)
+            if len(vh) < 54:
+                return  # laspy names a truncated record list
+            user_id, record_id, length = vh[2:18].rstrip(b"\0"), *struct.unpack_from("<HH", vh, 18)
+            at += 54
+            if user_id == _LASZIP_USER_ID and record_id == _LASZIP_RECORD_ID:
+                body = fh.read(min(length, max(offset - at, 0)))
+                break
+            fh.seek(length, 1)
+            at += length
+        else:
+            return  # no LASzip record: laspy refuses the file as not compressed
+    if len(body) < 34:
+        raise FormatError(p, f"the LASzip record holds {len(body)} bytes, fewer than its 34-byte header")
+    chunk_size = struct.unpack_from("<I", body, 12)[0]
+    n_items = struct.unpack_from("<H", body, 32)[0]
+    if chunk_size == 0:
+        raise FormatError(p, "the LASzip record declares chunks of 0 points")
+    if 34 + 6 * n_items > len(body):
+        raise FormatError(p, f"the LASzip record declares {n_items} point items, more than its {len(body)} "
+                          "bytes hold")
+    item_bytes = sum(struct.unpack_from("<H", body, 34 + 6 * i + 2)[0] for i in range(n_items))
+    if n_items and item_bytes != record:
+        raise FormatError(p, f"the LASzip record's point items take {item_bytes} bytes, the header's point "
+                          f"records {record} bytes")
 
 
 def _check_laz_chunk_table(p, size: int, offset: int, count: int) -> None:
@@ -93,6 +140,7 @@ def _check_laz_chunk_table(p, size: int, offset: int, count: int) -> None:
     if chunks > max(count, 1):
         raise FormatError(p, f"the LAZ chunk table declares {chunks} chunks for {count} points")
 
+
 def read_las(path: str | os.PathLike) -> Frame:
     """Read a ``.las`` or ``.laz`` file into an unorganized frame.
 
@@ -105,7 +153,9 @@ def read_las(path: str | os.PathLike) -> Frame:
     _check_las_header(p)
     laspy = _laspy()
     try:
-        las = laspy.read(p)
+        # The sequential decompressor: the parallel one allocates a buffer of the declared chunk size before
+        # reading a byte, and a crafted chunk size (4 GB) aborts the interpreter in Rust, past any except clause.
+        las = laspy.read(p, laz_backend=laspy.LazBackend.Lazrs)
         xyz = np.column_stack([np.asarray(las.x, dtype=np.float64), np.asarray(las.y, dtype=np.float64),
                                np.asarray(las.z, dtype=np.float64)])
         dims = set(las.point_format.dimension_names)

@@ -567,9 +567,17 @@ def describe(cloud, descriptor: str = "csh", params: Mapping | None = None, *, n
     return np.concatenate(parts)
 
 
-def describe_many(clouds: Sequence, descriptor: str = "csh", params: Mapping | None = None) -> np.ndarray:
-    """Descriptors of many segments, shape (len(clouds), D); errors name the segment's position."""
+def describe_many(clouds: Sequence, descriptor: str = "csh", params: Mapping | None = None, *,
+                  threads: int = 2) -> np.ndarray:
+    """Descriptors of many segments, shape (len(clouds), D); errors name the segment's position.
+
+    ``threads`` segments are described at a time (:func:`mks.concurrency.thread_map`); each descriptor is seeded
+    by its own segment, so the result does not depend on it.
+    """
+    from mks.concurrency import thread_map
+
     make_settings(descriptor, params)  # fail on bad settings before any work
     if len(clouds) == 0:
         raise InputError("no segments given")
-    return np.stack([describe(c, descriptor, params, name=f"segment {k}") for k, c in enumerate(clouds)])
+    return np.stack(thread_map(lambda kc: describe(kc[1], descriptor, params, name=f"segment {kc[0]}"),
+                               enumerate(clouds), threads=threads))

@@ -23,6 +23,7 @@ import functools
 import json
 import math
 import struct
+import sys
 
 import numpy as np
 
@@ -137,7 +138,7 @@ def schema_from_json(items, *, where: str = "header") -> Schema:
 # -------------------------------------------------------------------------------------------------- frames
 def encode_frame(frame: Frame, *, station: str, sensor: str, seq: int, stamp_ns: int,
                  T_world_sensor: np.ndarray, acquired: int | None = None,
-                 max_payload: int = DEFAULT_MAX_PAYLOAD) -> tuple[bytes, bytes]:
+                 max_payload: int = DEFAULT_MAX_PAYLOAD, buffer: bytearray | None = None) -> tuple[bytes, bytes]:
     """A frame as ``(payload, attachment)``: PointCloud2 CDR bytes and the JSON header.
 
     Parameters
@@ -154,6 +155,9 @@ def encode_frame(frame: Frame, *, station: str, sensor: str, seq: int, stamp_ns:
         Points the acquisition cost (default ``frame.n``).
     max_payload : int
         Largest payload in bytes.
+    buffer : bytearray, optional
+        Written over and returned as the payload when it has the payload's size (a publisher that hands each
+        payload to Zenoh, which copies it, can reuse its buffers); otherwise a new bytearray is returned.
 
     Raises
     ------
@@ -162,7 +166,7 @@ def encode_frame(frame: Frame, *, station: str, sensor: str, seq: int, stamp_ns:
     """
     T = _rigid(T_world_sensor, "T_world_sensor")
     # The shape goes in the header; a one-row organized frame would otherwise come back unorganized.
-    payload = serialize_cloud(frame, stamp_ns=int(stamp_ns), frame_id=frame.frame_id)
+    payload = serialize_cloud(frame, stamp_ns=int(stamp_ns), frame_id=frame.frame_id, into=buffer)
     if len(payload) > max_payload:
         raise PayloadTooLarge(len(payload), max_payload, f"frame {seq} of {station}/{sensor}")
     header = Header(station, sensor, int(seq), int(stamp_ns), frame.frame_id, T, frame.T_frame_sensor,
@@ -170,17 +174,23 @@ def encode_frame(frame: Frame, *, station: str, sensor: str, seq: int, stamp_ns:
     return payload, json.dumps(header.to_dict(), separators=(",", ":"), allow_nan=False).encode()
 
 
-def serialize_cloud(frame: Frame, *, stamp_ns: int, frame_id: str) -> bytearray:
+def serialize_cloud(frame: Frame, *, stamp_ns: int, frame_id: str, into: bytearray | None = None) -> bytearray:
     """The ROS 2 CDR bytes of ``sensor_msgs/msg/PointCloud2`` for a frame, equal byte for byte to
     :func:`mks.ros.pointcloud2.serialize_pointcloud2`, with one write of the point data.
 
     rosbags serializes the message with an empty ``data``; the points are then written in place of that empty
     ``uint8[]`` (its 4-byte length, then the bytes, then the closing ``is_dense`` byte). A ``uint8[]`` needs no
     alignment, so nothing else moves. A frame of plain PointField types (no packed colour, no layout kept from a
-    message it was read from) gets its layout here and each field is written once, straight into the payload
-    through a structured view; the message around the points is serialized once per layout and frame name, and
-    only its stamp (the first 8 bytes after the CDR encapsulation header) is written per frame. Any other frame goes
-    through :func:`mks.ros.pointcloud2.to_pointcloud2`.
+    message it was read from) gets its layout here; the message around the points is serialized once per layout
+    and frame name, and only its stamp (the first 8 bytes after the CDR encapsulation header) and ``is_dense`` are
+    written per frame. The points of such a frame are written
+
+    - in one copy when its fields already are views on one buffer of records in that layout with no padding (a
+      binary PCD file, a decoded PointCloud2): see :func:`packed_records`;
+    - else each field once, straight into the payload through a structured view.
+
+    Any other frame goes through :func:`mks.ros.pointcloud2.to_pointcloud2`. ``into``, a bytearray of the
+    payload's size, is written over (every byte) and returned instead of a new one.
     """
     from mks.ros.pointcloud2 import serialize_pointcloud2, to_pointcloud2
 
@@ -188,8 +198,8 @@ def serialize_cloud(frame: Frame, *, stamp_ns: int, frame_id: str) -> bytearray:
     sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
     if plan is not None and -(1 << 31) <= sec < (1 << 31):
         h, w = frame.shape if frame.shape is not None else (1, frame.n)
-        finite = all(_all_finite(frame[c]) for c in ("x", "y", "z") if c in frame and frame.schema[c].is_float)
-        empty, fill = _template(tuple(plan), h, w, str(frame_id), finite)
+        # is_dense is the last byte: it is written below, once the points are known to be finite or not.
+        empty, fill = _template(tuple(plan), h, w, str(frame_id), True)
         data = None
     else:
         msg = to_pointcloud2(frame, stamp_ns=stamp_ns, frame_id=frame_id)
@@ -199,19 +209,88 @@ def serialize_cloud(frame: Frame, *, stamp_ns: int, frame_id: str) -> bytearray:
         return bytearray(serialize_pointcloud2(frame, stamp_ns=stamp_ns, frame_id=frame_id))
     size = data.size if fill is None else frame.n * fill.itemsize
     head = len(empty) - 5
-    out = bytearray(len(empty) + size)  # zero-filled, like the message buffer, so padding bytes agree
+    total = len(empty) + size
+    if isinstance(into, bytearray) and len(into) == total:
+        out = into
+        if fill is not None and size and sum(c * k for _, _, _, c, k in plan[:-1]) != plan[-1][1]:
+            np.frombuffer(out, dtype=np.uint8, count=size, offset=head + 4)[:] = 0  # padding bytes are zero
+    else:
+        out = bytearray(total)  # zero-filled, like the message buffer, so padding bytes agree
     out[:head] = empty[:head]
-    if fill is not None:
-        _STAMP.pack_into(out, 4, sec, nanosec)
     out[head:head + 4] = int(size).to_bytes(4, "little")
     if fill is None:
         np.frombuffer(out, dtype=np.uint8, count=size, offset=head + 4)[:] = data
-    elif size:
-        pts = np.frombuffer(out, dtype=fill, count=frame.n, offset=head + 4)
-        for name in fill.names:
-            pts[name] = frame[name]
-    out[-1:] = empty[-1:]
+        out[-1:] = empty[-1:]
+        return out
+    _STAMP.pack_into(out, 4, sec, nanosec)
+    top = None  # the largest exponent field of the points' 32-bit words, when one pass saw them all
+    if size:
+        records = packed_records(frame, plan)
+        if records is not None:
+            if size % 4 == 0 and (head + 4) % 4 == 0:
+                from mks.net._records import copy_words
+
+                top = copy_words(np.frombuffer(out, dtype=np.uint32, count=size // 4, offset=head + 4),
+                                 records.view(np.uint32))
+            else:
+                np.frombuffer(out, dtype=np.uint8, count=size, offset=head + 4)[:] = records
+        else:
+            pts = np.frombuffer(out, dtype=fill, count=frame.n, offset=head + 4)
+            for name in fill.names:
+                pts[name] = frame[name]
+    out[-1] = 1 if _coordinates_finite(frame, out, head + 4, size, top) else 0
     return out
+
+
+def packed_records(frame: Frame, plan) -> np.ndarray | None:
+    """The frame's points as one C-contiguous uint8 array of ``n * point_step`` bytes (a view, no copy) when its
+    fields are views on one buffer of records laid out as ``plan`` (see :func:`_fresh_layout`) with no padding
+    between or after the fields, in little-endian order; else None."""
+    fields, step = plan[:-1], plan[-1][1]
+    n = frame.n
+    if n < 2 or not fields or sum(c * size for _, _, _, c, size in fields) != step or _BIG_ENDIAN_HOST:
+        return None
+    first = frame[fields[0][0]]
+    start = first.__array_interface__["data"][0]
+    root = first
+    for name, offset, _, count, size in fields:
+        arr = frame[name]
+        if (arr.__array_interface__["data"][0] != start + offset or arr.strides[0] != step
+                or (count > 1 and arr.strides[1] != size) or not arr.dtype.isnative):
+            return None
+    while isinstance(root, np.ndarray) and root.base is not None:
+        root = root.base
+    try:
+        memory = np.frombuffer(root, dtype=np.uint8) if not isinstance(root, np.ndarray) else \
+            root.reshape(-1).view(np.uint8)
+    except (TypeError, ValueError, AttributeError):
+        return None
+    at = start - memory.__array_interface__["data"][0]
+    if not (0 <= at and at + n * step <= memory.size):
+        return None  # the records are not all in the buffer the fields share (or that is a copy of it)
+    return memory[at:at + n * step]
+
+
+_BIG_ENDIAN_HOST = sys.byteorder == "big"  # the payload is little-endian CDR: a native block is not it
+
+
+def _coordinates_finite(frame: Frame, out: bytearray, offset: int, size: int, top) -> bool:
+    """Whether every float x y z of the frame is finite (the message's ``is_dense``): from the exponent bits of
+    the coordinates when each is one float32 array (exact), else from the pass over the written records when it
+    found no word with all exponent bits set, else from the coordinates' values."""
+    coords = [frame[c] for c in ("x", "y", "z") if c in frame and frame.schema[c].is_float]
+    if not coords or not size:
+        return True
+    from mks.net._records import EXPONENT, top_exponent
+
+    if top is None:
+        if all(a.dtype == np.float32 and a.ndim == 1 and a.flags.c_contiguous for a in coords):
+            return all(top_exponent(a.view(np.uint32)) != EXPONENT for a in coords)
+        if size % 4 == 0 and offset % 4 == 0:
+            top = top_exponent(np.frombuffer(out, dtype=np.uint32, count=size // 4, offset=offset))
+    if top is not None and top != EXPONENT:
+        return True
+    return all(_all_finite(a) for a in coords)
 
 
 _STAMP = struct.Struct("<iI")  # builtin_interfaces/Time: int32 sec, uint32 nanosec, little-endian CDR
@@ -297,12 +376,21 @@ def _rigid(T, name: str) -> np.ndarray:
     """:func:`mks.transform.check_transform` with a fast path for a valid pose: the checks written as a few
     reductions, since they run on every frame sent and received. Raises its ``InputError`` otherwise."""
     m = np.asarray(T, dtype=np.float64)
+    if m.shape == (4, 4) and (m == _EYE4).all():
+        return m
     if m.shape == (4, 4) and np.isfinite(m).all():
         R = m[:3, :3]
         if (np.abs(m[3] - _LAST_ROW).max() <= 1e-9 and np.abs(R @ R.T - _EYE3).max() <= 1e-5
                 and np.linalg.det(R) >= 0):
             return m
     return check_transform(m, name)  # says what is wrong (or accepts what the fast path's tighter bounds did not)
+
+
+def _is_identity(T: np.ndarray) -> bool:
+    return bool((T == _EYE4).all())
+
+
+_EYE4 = np.eye(4)
 
 
 def _matrix(d: dict, key: str, where: str) -> np.ndarray:
@@ -348,7 +436,28 @@ def decode_header(raw: bytes | None, *, where: str = "attachment") -> Header:
             raise AttachmentError(f"{where}: shape {list(shape)} does not hold {d['points']} points")
     return Header(d["station"], d["sensor"], d["seq"], d["stamp_ns"], d["frame_id"],
                   _matrix(d, "T_world_sensor", where), _matrix(d, "T_frame_sensor", where),
-                  schema_from_json(d["output"], where=where), shape, d["points"], d["acquired"])
+                  _output_schema(d["output"], where), shape, d["points"], d["acquired"])
+
+
+def _output_schema(items, where: str) -> Schema:
+    """:func:`schema_from_json`, remembered for output vectors seen before (a station sends one over and over)."""
+    try:
+        key = tuple(tuple(item.items()) for item in items) if isinstance(items, list) else None
+        hash(key)
+    except (AttributeError, TypeError):  # not a list of flat objects: let the parser say what is wrong
+        key = None
+    if key is None:
+        return schema_from_json(items, where=where)
+    schema = _SCHEMAS.get(key)
+    if schema is None:
+        schema = schema_from_json(items, where=where)
+        if len(_SCHEMAS) >= 256:
+            _SCHEMAS.clear()
+        _SCHEMAS[key] = schema
+    return schema
+
+
+_SCHEMAS: dict[tuple, Schema] = {}
 
 
 def decode_frame(payload: bytes | memoryview, attachment: bytes | None, *,
@@ -413,13 +522,16 @@ def decode_payload(payload: bytes | memoryview, header: Header, *, max_payload: 
     meta = {"station": header.station, "sensor": header.sensor, "seq": header.seq, "stamp_ns": header.stamp_ns,
             "T_world_sensor": header.T_world_sensor, "acquired": header.acquired}
     try:
+        # (the header's pose is checked already; an identity one need not be checked again)
+        T = header.T_frame_sensor
         frame = Frame(fields, schema=header.output, shape=header.shape, frame_id=header.frame_id,
-                      stamp=header.stamp_ns * 1e-9, T_frame_sensor=header.T_frame_sensor, meta=meta)
+                      stamp=header.stamp_ns * 1e-9, T_frame_sensor=None if _is_identity(T) else T, meta=meta)
     except SchemaError as exc:
         raise SchemaError(f"{where}: the payload breaks the header's output vector: {exc}") from None
     return frame
 
 
+@functools.lru_cache(maxsize=1024)
 def _same_storage(dt: np.dtype, fs: FieldSchema) -> bool:
     """Whether a payload field (numpy dtype, maybe a sub-array) holds a header field as it is."""
     base, shape = (dt.subdtype if dt.subdtype is not None else (dt, ()))

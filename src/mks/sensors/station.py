@@ -19,6 +19,7 @@ with ``T_world_sensor`` in the header; frames of a logical sensor are sent in th
 from __future__ import annotations
 
 import dataclasses
+import queue
 import threading
 import time
 import warnings
@@ -52,6 +53,7 @@ class _Served:
     frame_id: str
     physical: bool
     publisher: object = None
+    sender: "_Sender | None" = None
     queryable: object = None
     token: object = None
     seq: int = 0
@@ -136,6 +138,7 @@ class Station:
                 s.publisher = self._session.declare_publisher(
                     s.key, congestion_control=zenoh.CongestionControl.BLOCK,
                     reliability=zenoh.Reliability.RELIABLE)
+                s.sender = _Sender(s.publisher, name=f"mks-station-{self.name}-{s.name}", log=self._log)
                 s.queryable = self._session.declare_queryable(
                     acquire_key(s.key), lambda q, s=s: self._on_query(s, q), complete=True)
         except Exception:
@@ -144,10 +147,14 @@ class Station:
         self._t0 = time.monotonic()
 
     def close(self) -> None:
-        """Release the tokens, undeclare everything and close the session (idempotent)."""
+        """Send the frames still queued, release the tokens, undeclare everything and close the session
+        (idempotent)."""
         with self._lock:
             session, self._session = self._session, None
             for s in self._served.values():
+                sender, s.sender = s.sender, None
+                if sender is not None:
+                    sender.close()
                 for attr in ("token", "queryable", "publisher"):
                     obj = getattr(s, attr)
                     setattr(s, attr, None)
@@ -199,7 +206,12 @@ class Station:
 
     def publish(self, name: str, index: int) -> bool:
         """Acquire frame ``index`` of a served sensor and publish it; False when the sensor could not deliver or
-        the frame was too large to send."""
+        the frame was too large to send.
+
+        The frame is handed to the sensor's sender thread, which puts it on the network while this one acquires
+        and encodes the next: frames leave in order, and this call waits while the sender still holds one frame
+        it has not begun to put. :meth:`close` sends what is queued.
+        """
         s = self._served[name]
         with self._lock:
             if self._session is None:
@@ -214,7 +226,7 @@ class Station:
             try:
                 payload, att = encode_frame(frame, station=self.name, sensor=name, seq=s.seq, stamp_ns=stamp_ns,
                                             T_world_sensor=T_world, acquired=acquired,
-                                            max_payload=self.max_payload)
+                                            max_payload=self.max_payload, buffer=s.sender.spare())
             except PayloadTooLarge as exc:
                 self._warn_once(s, "payload", f"station {self.name!r} sensor {name!r}: frame not sent: {exc}")
                 return False
@@ -228,7 +240,7 @@ class Station:
                 else:
                     self._log(f"station {self.name}: serving {name} on {s.key} at {s.rate:g} Hz")
                 s.failing = ""
-            s.publisher.put(payload, attachment=att)
+            s.sender.send(payload, att)
             s.seq += 1
             self.published += 1
             return True
@@ -308,6 +320,55 @@ class Station:
             s.replies += 1
             return encode_frame(frame, station=self.name, sensor=name, seq=seq, stamp_ns=stamp_ns,
                                 T_world_sensor=T_world, acquired=acquired, max_payload=self.max_payload)
+
+
+class _Sender:
+    """Puts one publisher's messages from a thread of its own, in the order given.
+
+    :meth:`send` waits while one message is queued and not yet taken, so at most three payloads exist at a time
+    (one being put, one queued, one being encoded). Zenoh copies a payload before ``put`` returns, so a bytearray
+    payload is kept afterwards as a spare buffer for the next frame of the same size (:meth:`spare`).
+    """
+
+    def __init__(self, publisher, *, name: str, log: Callable[[str], None]):
+        self._publisher = publisher
+        self._log = log
+        self._queue: queue.Queue = queue.Queue(maxsize=1)
+        self._spares: list[bytearray] = []
+        self._failed = ""
+        self._thread = threading.Thread(target=self._loop, name=name, daemon=True)
+        self._thread.start()
+
+    def spare(self) -> bytearray | None:
+        """A buffer no message holds any more (None when there is none)."""
+        try:
+            return self._spares.pop()
+        except IndexError:
+            return None
+
+    def send(self, payload, attachment: bytes) -> None:
+        self._queue.put((payload, attachment))
+
+    def close(self) -> None:
+        """Put what is queued, then stop the thread."""
+        self._queue.put(None)
+        self._thread.join()
+
+    def _loop(self) -> None:
+        while True:
+            item = self._queue.get()
+            if item is None:
+                return
+            payload, attachment = item
+            try:
+                self._publisher.put(payload, attachment=attachment)
+            except Exception as exc:  # a session closing under the sender: say so once, keep draining
+                if not self._failed:
+                    self._log(f"put on {self._publisher.key_expr} failed: {exc}")
+                self._failed = str(exc)
+                continue
+            if isinstance(payload, bytearray) and len(self._spares) < 2:
+                self._spares.append(payload)
 
 
 def inside_box(xyz: np.ndarray, box: tuple[np.ndarray, np.ndarray]) -> np.ndarray:

@@ -10,10 +10,12 @@ smaller ones with the distance bound found so far, so the extra trees cost littl
 Ids are stable: the i-th inserted point has id i forever (deleted ids are never reused). Answers are exact and
 deterministic (ties by id) and equal those of a fresh static index over the surviving points.
 
-:class:`DynamicProximityGraph` keeps, for each live node i, its radius ``r_i = min(r_m(i), T)`` and its set
-``O(i)`` of other nodes within ``r_i``; the SPG edge {i, j} exists iff ``j in O(i)`` or ``i in O(j)``. Inserting or
-deleting p changes ``O(i)`` only for nodes with ``d(i, p) <= r_i`` (proved in ``docs/spatial.md``), so only those
-nodes (and p) are recomputed.
+:class:`DynamicProximityGraph` keeps, for each live node i, a row of its nearest neighbours (every node within a
+radius ``rho_i``, at least m of them or all within T) in flat arrays, so that ``O(i)``, the nodes within
+``min(r_m(i), T)``, is a prefix of the row; the SPG edge {i, j} exists iff ``j in O(i)`` or ``i in O(j)``.
+Inserting or deleting p changes only the rows with ``d(i, p) <= rho_i``; an insert is merged into them, a delete
+removes p from them and only a row left too short is searched again (:mod:`mks.spatial._incremental`,
+``docs/spatial.md``).
 """
 from __future__ import annotations
 
@@ -24,15 +26,18 @@ import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 from mks.errors import InputError
-from mks.spatial.graph import _scale_vector, check_neighbors, check_threshold, out_sets, union_graph
+from mks.spatial import _incremental as _inc
+from mks.spatial.graph import _scale_vector, check_neighbors, check_threshold, union_graph
 from mks.spatial.kdtree import CHUNK, REORDER_MIN, KDIndex, as_points, locality_order, sort_rows, \
     widen
 
 __all__ = ["DynamicIndex", "DynamicProximityGraph"]
 
-#: About how many nodes a rho-ball around one changed point holds (rho = 2x the 99th percentile radius, so some
-#: (2.6)^3 m); above n / this many changed points, the stabbing query goes the other way round.
-_STAB_CANDIDATES = 256
+#: The "m" of a radius graph (m = inf) in the compiled kernels: no row ever reaches it.
+_NO_M = 1 << 62
+#: Grid cells per cell side c (the bound on the radii of all but the big nodes): finer cells, read only where
+#: they come within c of the query, read fewer points than cells of side c.
+_SUB = 2
 
 
 class _Block:
@@ -404,6 +409,11 @@ class DynamicProximityGraph:
     next query (:meth:`neighbors`, :meth:`to_csr`, :attr:`ids`, :attr:`index`) or :meth:`commit`; the graph is
     the same as if each had been applied alone.
 
+    Each node keeps a row of its nearest neighbours (every node within a radius ``rho_i``, at least m of them
+    or all within T) in flat arrays; an insert enters the rows whose radius reaches it, a delete leaves the
+    rows that hold it, and only a row left with fewer than m nodes is searched again (see
+    :mod:`mks.spatial._incremental`). The out-set ``O(i)`` is a prefix of the row.
+
     Parameters
     ----------
     dim : int
@@ -415,28 +425,57 @@ class DynamicProximityGraph:
     scale : float or array_like, shape (dim,), optional
         Divisor per key column.
     buffer_size : int
-        Passed to :class:`DynamicIndex`.
+        Passed to :class:`DynamicIndex` (the :attr:`index` kept beside the graph).
+    slack : int
+        Extra neighbours kept per row beyond m, so that most deletes need no new search (rows are m + slack
+        long; a larger slack means fewer searches but more rows touched per insert).
     """
 
-    def __init__(self, dim: int, *, m=12, threshold: float = math.inf, scale=None, buffer_size: int = 256):
+    def __init__(self, dim: int, *, m=12, threshold: float = math.inf, scale=None, buffer_size: int = 256,
+                 slack: int = 4):
         self.m = check_neighbors(m)
         self.threshold = check_threshold(threshold)
         self._scale = _scale_vector(scale, int(dim))
+        if int(slack) < 0:
+            raise InputError(f"slack must be >= 0, got {slack}")
         self._index = DynamicIndex(dim, buffer_size=buffer_size)
-        # Changes wait here until the next query (or commit): one batched update then costs a few vectorised
-        # tree queries instead of a dozen small ones per operation.
+        self._dim = int(dim)
+        self._T = float(self.threshold)
+        finite_m = not math.isinf(self.m)
+        self._mi = int(self.m) if finite_m else _NO_M
+        # Candidates per k-NN search: the row (m + slack) plus one, to see whether the cut splits a tie.
+        self._k1 = int(self.m) + int(slack) + 1 if finite_m else 0
+        self._width = int(self.m) + int(slack) if finite_m else 16
+        # Per node (capacity grows by doubling): coordinates, liveness, row (width + 1 slots: an insert may
+        # overfill a row by one before it is cut), row length and radius (-1: no row yet).
+        self._X = np.empty((0, self._dim))
+        self._alive = np.zeros(0, dtype=bool)
+        self._big = np.zeros(0, dtype=bool)
+        self._Lid = np.empty((0, self._width + 1), dtype=np.int64)
+        self._Ld = np.empty((0, self._width + 1))
+        self._cnt = np.zeros(0, dtype=np.int64)
+        self._rho = np.zeros(0)
+        self._n_ids = 0  # ids below this are committed
+        self._n_live = 0
+        # Changes wait here until the next query (or commit).
         self._new: list[np.ndarray] = []
+        self._singles: list[list[float]] = []
         self._n_new = 0
         self._gone: set[int] = set()
-        self._out: dict[int, np.ndarray] = {}
-        self._r = np.zeros(0)
-        # Stabbing queries ("which nodes have p within r_i?") search radius rho, plus the few nodes whose r_i
-        # exceeds rho, checked by brute force.
-        self._rho = 0.0
-        self._big: set[int] = set()
+        # The grid: a main part (rebuilt now and then) and the nodes inserted since (rebuilt at each commit).
+        self._main = None
+        self._recent = None
+        self._recent_ids = np.zeros(0, np.int64)
+        self._ncells = 0
+        self._grid_dead = 0
+        self._origin = np.zeros(self._dim)
+        self._c = 1.0
+        self._h = 1.0 / _SUB
+        self._bigids = np.zeros(0, np.int64)
+        self._nbig_tuned = 0
 
     def __len__(self) -> int:
-        return len(self._index) + self._n_new - len(self._gone)
+        return self._n_live + self._n_new - len(self._gone)
 
     @property
     def index(self) -> DynamicIndex:
@@ -446,139 +485,377 @@ class DynamicProximityGraph:
 
     @property
     def ids(self) -> np.ndarray:
+        """Ids of the live nodes, ascending."""
         self.commit()
-        return self._index.ids
+        return np.flatnonzero(self._alive[:self._n_ids])
 
     def _scaled(self, points) -> np.ndarray:
-        P = as_points(points, name="points", dim=self._index.dim)
+        P = as_points(points, name="points", dim=self._dim)
         return P / self._scale if self._scale is not None else P
 
     # --------------------------------------------------------------------------------------- updates
     def insert(self, points) -> np.ndarray:
         """Insert points (shape (dim,) or (n, dim)); returns their ids (consecutive insertion numbers)."""
+        if type(points) is np.ndarray and points.shape == (self._dim,) and points.dtype == np.float64:
+            # One point, the common case of a stream: checked without the general conversion and kept as a
+            # list until the batch is applied (scaled then, with the same division).
+            values = points.tolist()
+            if not all(map(math.isfinite, values)):
+                raise InputError(f"points hold NaN or inf: {values}")
+            i = self._n_ids + self._n_new
+            self._singles.append(values)
+            self._n_new += 1
+            return np.arange(i, i + 1)
         P = self._scaled(points)
-        start = self._index._next + self._n_new
+        start = self._n_ids + self._n_new
         if len(P):
+            self._flush_singles()
             self._new.append(P)
             self._n_new += len(P)
         return np.arange(start, start + len(P), dtype=np.int64)
 
+    def _flush_singles(self) -> None:
+        if self._singles:
+            P = np.array(self._singles, dtype=np.float64).reshape(-1, self._dim)
+            self._new.append(P / self._scale if self._scale is not None else P)
+            self._singles = []
+
     def delete(self, ids) -> None:
-        """Delete nodes by id."""
+        """Delete nodes by id (one id or an array); an unknown or already deleted id is an error."""
+        base = self._n_ids
+        if isinstance(ids, (int, np.integer)) and not isinstance(ids, bool):
+            i = int(ids)
+            if not ((0 <= i < base and self._alive[i]) or base <= i < base + self._n_new) or i in self._gone:
+                raise InputError(f"id {i} is not a live point of the index")
+            self._gone.add(i)
+            return
         arr = np.atleast_1d(np.asarray(ids))
         if arr.dtype.kind not in "iu":
             raise InputError(f"ids must be integers, got dtype {arr.dtype}")
-        base = self._index._next
-        for i in np.unique(arr.astype(np.int64)).tolist():
-            live = (0 <= i < base and self._index._alive[i]) or base <= i < base + self._n_new
+        arr = np.unique(arr.astype(np.int64))
+        for i in arr.tolist():
+            live = (0 <= i < base and self._alive[i]) or base <= i < base + self._n_new
             if not live or i in self._gone:
                 raise InputError(f"id {i} is not a live point of the index")
-        self._gone.update(int(i) for i in arr.tolist())
+        self._gone.update(arr.tolist())
 
     def commit(self) -> None:
         """Apply the pending inserts and deletes (queries do this themselves).
 
-        The SPG is a function of the point set, so a batch may be applied as its deletes of old points, then
-        its inserts of points that survive it: by the locality argument applied op by op, the out-sets that
-        change belong to nodes with ``d(i, p) <= r_i`` (old radii) for a changed point p, plus the new nodes.
-        """
+        The SPG is a function of the point set, so a batch is applied as its deletes of old points, then its
+        inserts of the points that survive it; each step keeps every row's invariants."""
         if not self._n_new and not self._gone:
             return
-        base = self._index._next
-        P = np.concatenate(self._new) if self._new else np.zeros((0, self._index.dim))
+        base = self._n_ids
+        self._flush_singles()
+        P = np.concatenate(self._new) if len(self._new) > 1 else (
+            self._new[0] if self._new else np.zeros((0, self._dim)))
         gone = np.fromiter(self._gone, dtype=np.int64, count=len(self._gone))
         gone.sort()
         self._new, self._n_new, self._gone = [], 0, set()
-        old_gone = gone[gone < base]
-        keep_new = np.ones(len(P), dtype=bool)
-        keep_new[gone[gone >= base] - base] = False
-        touched = self._stab(np.concatenate([self._index._X[old_gone], P[keep_new]]))
-        ids = self._index.insert_batch(P) if len(P) else np.zeros(0, np.int64)
+        n_new = len(P)
+        # The index beside the graph: the same ids, so it replays the batch as it came.
+        if n_new:
+            self._index.insert_batch(P)
         if len(gone):
             self._index.delete(gone)
-        for i in old_gone.tolist():
-            self._out.pop(i, None)
-            self._big.discard(i)
-        self._recompute(np.union1d(np.setdiff1d(touched, old_gone), ids[keep_new]))
-
-    def _stab(self, P: np.ndarray) -> np.ndarray:
-        """Live nodes i with ``d(i, p) <= r_i`` for some row p of P (exactly: :meth:`neighbors` relies on it)."""
-        if len(self._index) == 0 or len(P) == 0:
-            return np.zeros(0, np.int64)
-        if len(P) * _STAB_CANDIDATES > len(self._index):
-            # Many changed points: one query per live node into a small tree of the changed points is cheaper
-            # than a rho-ball around each changed point.
-            return self._within(self._index.ids, P)
-        indptr, ids, d = self._index.radius(P, self._rho)
-        found = [ids[d <= self._r[ids]]]
-        if self._big:
-            # Nodes with radii above rho, the other way round.
-            found.append(self._within(np.fromiter(self._big, dtype=np.int64, count=len(self._big)), P))
-        return np.unique(np.concatenate(found))
-
-    def _within(self, nodes: np.ndarray, P: np.ndarray) -> np.ndarray:
-        """The nodes with some row of P within their radius ``r_i``: a tree over P proposes (slightly widened
-        radii), the exact distance formula decides."""
-        r = self._r[nodes]
-        hit = ~np.isfinite(r)
-        fin = np.flatnonzero(~hit)
-        if fin.size:
-            tree = cKDTree(P)
-            X = self._index._X[nodes[fin]]
-            wide = widen(r[fin])
-            cand = np.flatnonzero(np.asarray(tree.query_ball_point(X, wide, return_length=True)) > 0)
-            if cand.size:
-                lists = tree.query_ball_point(X[cand], wide[cand])
-                counts = np.fromiter((len(x) for x in lists), dtype=np.int64, count=len(lists))
-                j = np.fromiter((v for x in lists for v in x), dtype=np.int64, count=int(counts.sum()))
-                q = np.repeat(cand, counts)
-                diff = X[q] - P[j]
-                ok = np.sqrt((diff * diff).sum(axis=-1)) <= r[fin][q]
-                hit[fin[q[ok]]] = True
-        return nodes[hit]
-
-    def _recompute(self, nodes: np.ndarray) -> None:
-        if nodes.size == 0:
+        keep_new = np.ones(n_new, dtype=bool)
+        keep_new[gone[gone >= base] - base] = False
+        old_gone = gone[gone < base]
+        self._reserve(base + n_new)
+        self._X[base:base + n_new] = P
+        self._rho[base:base + n_new] = -1.0
+        self._cnt[base:base + n_new] = 0
+        self._n_ids = base + n_new
+        new_ids = base + np.flatnonzero(keep_new)
+        n_after = self._n_live - len(old_gone) + len(new_ids)
+        if self._main is None or 4 * (len(new_ids) + len(old_gone)) > max(n_after, 1):
+            # A large batch (or the first): every row afresh, from one static tree.
+            self._alive[old_gone] = False
+            self._alive[new_ids] = True
+            self._cnt[old_gone] = 0
+            self._n_live = n_after
+            self._rebuild_rows()
             return
-        if len(self._r) < self._index._next:
-            self._r = np.concatenate([self._r, np.zeros(len(self._index._alive) - len(self._r))])
-        if nodes.size > len(self._index) // 2:
-            # Most nodes change (a large batch): one static tree over the live points answers faster than the
-            # dynamic index's several trees; answers are the same (both exact).
-            live = self._index.ids
-            static = KDIndex(self._index._X[live])
-            pos = np.searchsorted(live, nodes)
-            counts, flat, r = out_sets(static, static.points[pos], pos, self.m, self.threshold)
-            flat = live[flat]
+        # Deletes: the old points leave the rows that hold them (those rows keep their radius).
+        affected = np.zeros(0, np.int64)
+        if len(old_gone):
+            self._alive[old_gone] = False
+            self._cnt[old_gone] = 0
+            self._rho[old_gone] = -1.0
+            self._grid_dead += len(old_gone)
+            q, tgt, _ = self._stab(np.ascontiguousarray(self._X[old_gone]), old_gone)
+            _inc.remove_from_rows(tgt, old_gone[q], self._Lid, self._Ld, self._cnt)
+            affected = tgt  # with repeats: filtered before they are made unique
+        self._n_live = n_after
+        # Inserts: the new points enter the grid (without rows yet), then the rows whose radius reaches them.
+        if len(new_ids):
+            self._alive[new_ids] = True
+            self._recent_ids = np.concatenate([self._recent_ids[self._alive[self._recent_ids]], new_ids])
+            # Past SMALL recent points the recent grid would cost every query a second set of cell lookups:
+            # one grid again instead (O(n), a few ms at 100k nodes).
+            if len(self._recent_ids) > _inc.SMALL or 2 * self._grid_dead > n_after:
+                self._build_grid(retune=False)
+            else:
+                self._recent = _inc.grid_build(self._X, self._recent_ids, self._origin, 1.0 / self._h)
+                self._count_cells()
+            q, tgt, d = self._stab(np.ascontiguousarray(self._X[new_ids]), new_ids)
+            if len(tgt):
+                order = np.argsort(tgt)  # row by row: each row's cache lines once (any order is exact)
+                tgt, src, d = tgt[order], new_ids[q[order]], d[order]
+                e = _inc.add_to_rows(0, tgt, src, d, self._Lid, self._Ld, self._cnt, self._rho, self._mi,
+                                     self._width)
+                while e >= 0:  # a tie group longer than the rows: widen them all and go on
+                    self._widen(2 * self._width)
+                    e = _inc.add_to_rows(e + 1, tgt, src, d, self._Lid, self._Ld, self._cnt, self._rho,
+                                         self._mi, self._width)
+        # Rows left short by the deletes (and not refilled by the inserts) are searched again, with the new ones.
+        if len(affected):
+            short = np.unique(affected[self._alive[affected] & (self._cnt[affected] < self._mi)
+                                       & (self._rho[affected] < self._T)])
+            todo = np.concatenate([new_ids, short]) if len(short) else new_ids
         else:
-            counts, flat, r = out_sets(self._index, self._index._X[nodes], nodes, self.m, self.threshold)
-        ends = np.cumsum(counts)
-        out = self._out
-        # Copies, not views: a view would keep the whole batch's array alive as long as any one node kept it.
-        for i, a, b in zip(nodes.tolist(), (ends - counts).tolist(), ends.tolist()):
-            out[i] = flat[a:b].copy()
-        self._r[nodes] = r
-        big = r > self._rho
-        self._big.difference_update(nodes[~big].tolist())
-        self._big.update(nodes[big].tolist())
-        if len(self._big) > max(32, len(self._index) // 32):
-            self._retune()
+            todo = new_ids
+        if len(todo):
+            self._compute_rows(todo)
+        self._update_big()
 
-    def _retune(self) -> None:
-        live = self._index.ids
-        r = self._r[live]
-        finite = r[np.isfinite(r)]
-        q = float(np.quantile(finite, 0.99)) if finite.size else 0.0
-        self._rho = min(2.0 * q, self.threshold)
-        self._big = set(live[r > self._rho].tolist())
+    # ----------------------------------------------------------------------------------- internals
+    def _reserve(self, need: int) -> None:
+        cap = len(self._alive)
+        if need <= cap:
+            return
+        new = max(need, 2 * cap, 1024)
+        w = self._Lid.shape[1]
+
+        def grow(a, fill, shape_tail=()):
+            out = np.full((new,) + shape_tail, fill, dtype=a.dtype)
+            out[:cap] = a
+            return out
+
+        self._X = grow(self._X, 0.0, (self._dim,))
+        self._alive = grow(self._alive, False)
+        self._big = grow(self._big, False)
+        self._Lid = grow(self._Lid, -1, (w,))
+        self._Ld = grow(self._Ld, np.inf, (w,))
+        self._cnt = grow(self._cnt, 0)
+        self._rho = grow(self._rho, -1.0)
+
+    def _widen(self, width: int) -> None:
+        if width <= self._width:
+            return
+        n, w = self._Lid.shape
+        Lid = np.full((n, width + 1), -1, dtype=np.int64)
+        Ld = np.full((n, width + 1), np.inf)
+        Lid[:, :w] = self._Lid
+        Ld[:, :w] = self._Ld
+        self._Lid, self._Ld, self._width = Lid, Ld, int(width)
+
+    def _count_cells(self) -> None:
+        k = self._dim + 1
+        self._ncells = int((self._main[0][:, k] > 0).sum()) + int((self._recent[0][:, k] > 0).sum())
+
+    def _build_grid(self, retune: bool) -> None:
+        """The grid over all live nodes (nothing recent); with ``retune``, the cell side from the radii."""
+        live = np.flatnonzero(self._alive[:self._n_ids])
+        if retune or self._main is None:
+            X = self._X[live]
+            lo = X.min(axis=0) if len(live) else np.zeros(self._dim)
+            ext = float((X.max(axis=0) - lo).max()) if len(live) else 0.0
+            c = self._cell_side(self._rho[live])
+            # Above 1e-9 of the extent: cell numbers stay far from float64 rounding.
+            floor = 1e-9 * max(ext, float(np.abs(lo).max()) if len(live) else 0.0) + 1e-300
+            if not c > 0:
+                c = ext / max(len(live), 1) ** (1.0 / self._dim)
+            self._c = max(c, floor)
+            self._h = self._c / _SUB
+            self._origin = np.ascontiguousarray(lo, dtype=np.float64)
+        self._main = _inc.grid_build(self._X, live, self._origin, 1.0 / self._h)
+        self._recent_ids = np.zeros(0, np.int64)
+        self._recent = _inc.grid_build(self._X, self._recent_ids, self._origin, 1.0 / self._h)
+        self._grid_dead = 0
+        self._count_cells()
+        self._refresh_big()
+        if retune:
+            self._nbig_tuned = len(self._bigids)
+
+    def _cell_side(self, r: np.ndarray) -> float:
+        """The cell side that minimises the expected work of a stab query: the nodes read in the 3^dim cells
+        around it (about ``row length * (3 c)^dim / ball volume(rho_i)`` under locally even density) plus one
+        distance per big node (radius above the side)."""
+        fin = np.sort(r[np.isfinite(r) & (r > 0)])
+        if not fin.size:
+            return 0.0
+        d = self._dim
+        # Nodes within a radius: about a row's length (with m = inf, the rows' mean).
+        live = self._alive[:self._n_ids]
+        per_node = float(self._width) if self._mi != _NO_M else float(np.mean(self._cnt[:self._n_ids][live]))
+        ball = math.pi ** (d / 2) / math.gamma(d / 2 + 1)
+        # Mean of rho^-d over the nodes, in units of the median radius (no overflow for tiny radii).
+        med = float(fin[len(fin) // 2])
+        inv = float(np.mean((med / fin) ** d))
+        top = min(len(fin), 4096)
+        cand = fin[len(fin) - top:] / _inc.BIG_FRACTION  # sides leaving 0 .. top - 1 nodes big
+        nbig = top - 1 - np.arange(top)
+        cost = max(per_node, 1.0) * 3.0 ** d / ball * inv * (cand / med) ** d + 1.5 * nbig
+        return float(cand[int(np.argmin(cost))])
+
+    def _refresh_big(self) -> None:
+        """Flag the nodes whose radius the cells do not bound (the stab query checks them one by one)."""
+        n = self._n_ids
+        big = self._alive[:n] & (self._rho[:n] > _inc.BIG_FRACTION * self._c)
+        self._big[:n] = big
+        self._bigids = np.flatnonzero(big)
+
+    def _update_big(self) -> None:
+        self._refresh_big()
+        if len(self._bigids) > 2 * self._nbig_tuned + 64:
+            # The radii grew past the cells: a new cell side, a new grid.
+            self._build_grid(retune=True)
+
+    def _grid_state(self):
+        """Per grid entry (main, recent): the stab radius of a live node with a row that the grid bounds,
+        -1 for other live nodes, -3 for dead ones (see :data:`mks.spatial._incremental.DEAD`)."""
+        n = self._n_ids
+        S = np.where(self._big[:n] | (self._rho[:n] < 0), -1.0, self._rho[:n])
+        S[~self._alive[:n]] = -3.0
+        return S[self._main[1]], S[self._recent[1]]
+
+    def _stab(self, Q: np.ndarray, qids: np.ndarray):
+        """Pairs (query row, live node i, distance) with ``d(i, Q[row]) <= rho_i`` (node qids[row] left out)."""
+        SA, SB = self._grid_state()
+        bigids = self._bigids
+        bigr = np.where(self._alive[bigids], self._rho[bigids], -1.0)
+        nq = len(Q)
+        inv_h = 1.0 / self._h
+        # One pass with room for about two rows a query; the few queries that stab more are asked again.
+        room = 2 * self._width + 8
+        counts = np.empty(nq, np.int64)
+        caps = np.full(nq, room, np.int64)
+        offsets = np.arange(nq, dtype=np.int64) * room
+        tgt = np.empty(nq * room, np.int64)
+        d = np.empty(nq * room)
+        _inc.stab(Q, qids, self._main, self._recent, SA, SB, bigids, bigr, self._X, self._origin, inv_h, _SUB,
+                  offsets, caps, tgt, d, counts)
+        over = np.flatnonzero(counts > room)
+        if len(over):
+            extra = counts[over]
+            eoff = np.zeros(len(over), np.int64)
+            np.cumsum(extra[:-1], out=eoff[1:])
+            etgt = np.empty(int(extra.sum()), np.int64)
+            ed = np.empty(int(extra.sum()))
+            _inc.stab(np.ascontiguousarray(Q[over]), qids[over], self._main, self._recent, SA, SB, bigids, bigr,
+                      self._X, self._origin, inv_h, _SUB, eoff, extra, etgt, ed, np.empty(len(over), np.int64))
+        short = np.minimum(counts, room)
+        keep = np.arange(room)[None, :] < short[:, None]
+        rows = np.repeat(np.arange(nq), short)
+        tgt, d = tgt.reshape(nq, room)[keep], d.reshape(nq, room)[keep]
+        if len(over):
+            ok = counts[rows] <= room
+            rows = np.concatenate([rows[ok], np.repeat(over, extra)])
+            tgt = np.concatenate([tgt[ok], etgt])
+            d = np.concatenate([d[ok], ed])
+        return rows, tgt, d
+
+    def _cap(self) -> int:
+        return min(self._k1, max(self._n_live, 1))
+
+    def _compute_rows(self, ids: np.ndarray) -> None:
+        """Fresh rows for the nodes ``ids`` from k-NN searches on the grid."""
+        nq = len(ids)
+        Q = np.ascontiguousarray(self._X[ids])
+        cap = self._cap()
+        cnt = np.zeros(nq, np.int64)
+        rho = np.zeros(nq)
+        rad = np.full(nq, self._T)
+        if self._mi != _NO_M:
+            bd = np.empty((nq, cap))
+            bi = np.empty((nq, cap), np.int64)
+            nfound = np.empty(nq, np.int64)
+            SA, SB = self._grid_state()
+            _inc.knn_rows(Q, ids, self._main, self._recent, self._ncells, SA, SB, self._origin, 1.0 / self._h,
+                          self._h, self._T, cap, self._mi, bd, bi, nfound, cnt, rho, rad)
+        else:
+            bd = np.empty((nq, 0))
+            bi = np.empty((nq, 0), np.int64)
+        self._store(ids, Q, bd, bi, cnt, rho, rad)
+
+    def _store(self, ids, Q, bd, bi, cnt, rho, rad) -> None:
+        """Write rows: from the candidates where ``rad < 0``, else from a radius search of radius ``rad``."""
+        sel = np.flatnonzero(rad >= 0)
+        if len(sel):
+            SA, SB = self._grid_state()
+            width = max(self._width, 1)
+            while True:
+                out_d = np.empty((len(sel), width))
+                out_i = np.empty((len(sel), width), np.int64)
+                out_n = np.empty(len(sel), np.int64)
+                _inc.radius_rows(np.ascontiguousarray(Q[sel]), ids[sel], self._main, self._recent, self._ncells,
+                                 SA, SB, self._origin, 1.0 / self._h, rad[sel], width, out_d, out_i, out_n)
+                if out_n.max() <= width:
+                    break
+                width = int(out_n.max())
+            cnt[sel] = out_n
+            rho[sel] = rad[sel]
+        top = int(cnt.max()) if len(cnt) else 0
+        if top > self._width:
+            self._widen(max(top, 2 * self._width))
+        rest = np.flatnonzero(rad < 0)
+        if len(rest):
+            _inc.store_rows(ids[rest], bd[rest], bi[rest], cnt[rest], rho[rest], self._Lid, self._Ld, self._cnt,
+                            self._rho)
+        if len(sel):
+            _inc.store_rows(ids[sel], out_d, out_i, cnt[sel], rho[sel], self._Lid, self._Ld, self._cnt, self._rho)
+
+    def _rebuild_rows(self) -> None:
+        """Every row from scratch: one static tree's k-NN, then the grid tuned to the new radii."""
+        live = np.flatnonzero(self._alive[:self._n_ids])
+        n = len(live)
+        self._rho[:self._n_ids] = -1.0
+        if n == 0:
+            self._main = None
+            self._update_big()
+            return
+        P = np.ascontiguousarray(self._X[live])
+        cap = self._cap()
+        cnt = np.zeros(n, np.int64)
+        rho = np.full(n, self._T)
+        rad = np.full(n, self._T)
+        bd = np.empty((n, 0))
+        bi = np.empty((n, 0), np.int64)
+        if self._mi != _NO_M:
+            D, I = KDIndex(P).knn(P, cap + 1, upper_bound=self._T)
+            # Drop each row's own entry (found first unless duplicates with lower ids crowd it out).
+            own = I == np.arange(n)[:, None]
+            has = own.any(axis=1)
+            keep = ~own
+            keep[~has, cap] = False
+            bd = D[keep].reshape(n, cap)
+            bi = I[keep].reshape(n, cap)
+            nfound = (bi >= 0).sum(axis=1).astype(np.int64)
+            bi = np.where(bi >= 0, live[np.maximum(bi, 0)], -1)
+            _inc.decide_rows(bd, nfound, cap, self._mi, self._T, cnt, rho, rad)
+        self._rho[live] = np.where(rad < 0, rho, self._T if self._mi == _NO_M else -1.0)
+        self._build_grid(retune=True)
+        self._store(live, P, bd, bi, cnt, rho, rad)
+        self._update_big()
 
     # --------------------------------------------------------------------------------------- queries
+    def _radii(self, ids: np.ndarray) -> np.ndarray:
+        out = np.empty(len(ids))
+        _inc.out_radii(ids, self._Ld, self._cnt, self._mi, self._T, out)
+        return out
+
     def neighbors(self, i: int) -> np.ndarray:
         """Neighbours of node i, ascending ids."""
         self.commit()
         i = int(self._index._check_ids(i)[0])
-        into = self._stab(self._index._X[i:i + 1])
-        return np.union1d(self._out[i], into[into != i])
+        r = self._radii(np.array([i]))[0]
+        row = self._Lid[i, :self._cnt[i]]
+        own = row[self._Ld[i, :self._cnt[i]] <= r]
+        _, into, d = self._stab(np.ascontiguousarray(self._X[i:i + 1]), np.array([i]))
+        into = into[d <= self._radii(into)]
+        return np.union1d(own, into)
 
     def to_csr(self) -> tuple[sp.csr_matrix, np.ndarray]:
         """The current SPG over the live nodes in ascending id order, and those ids.
@@ -586,14 +863,12 @@ class DynamicProximityGraph:
         Equal to :func:`~mks.spatial.graph.proximity_graph` of the live points in that order.
         """
         self.commit()
-        ids = self._index.ids
+        ids = np.flatnonzero(self._alive[:self._n_ids])
         n = len(ids)
         if n == 0:
             return sp.csr_matrix((0, 0)), ids
-        row_of = np.full(self._index._next, -1, dtype=np.int64)
+        row_of = np.full(self._n_ids, -1, dtype=np.int64)
         row_of[ids] = np.arange(n)
-        sets = [self._out[i] for i in ids.tolist()]
-        counts = np.fromiter((len(s) for s in sets), dtype=np.int64, count=n)
-        didx = row_of[np.concatenate(sets)] if counts.sum() else np.zeros(0, np.int64)
-        P = np.ascontiguousarray(self._index._X[ids])
+        counts, didx = _inc.out_sets(ids, row_of, self._Lid, self._Ld, self._cnt, self._mi, self._T)
+        P = np.ascontiguousarray(self._X[ids])
         return union_graph(P, np.arange(n), counts, didx), ids

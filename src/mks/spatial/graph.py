@@ -34,7 +34,7 @@ import scipy.sparse as sp
 from scipy.sparse import csgraph
 
 from mks.errors import ConfigError, InputError
-from mks.spatial import _assemble
+from mks.spatial import _assemble, _gridknn
 from mks.spatial.kdtree import KDIndex, as_points, pair_distances, widen
 
 __all__ = ["ExcludedRowsWarning", "MAX_EDGES", "MAX_EDGES_PER_ROW", "proximity_graph", "location_graph", "expand_locations",
@@ -46,6 +46,14 @@ _TABLE_FORMATS = ("csv", "tsv", "npy")
 
 #: Query rows per chunk of the SPG build (bounds the temporaries: about 2 MB per chunk at m = 12).
 _SPG_CHUNK = 1 << 13
+
+#: 3-D clouds of at least this many distinct points find their out-sets on a grid of cells (exact, like the
+#: tree path, and with no tree to build: see :mod:`mks.spatial._gridknn`); smaller ones, and other dimensions,
+#: through the k-d tree.
+GRID_MIN_POINTS = 4096
+#: ... unless the grid would be crowded (a dense clump among sparse points): the point-weighted mean number of
+#: points in a query's cell above this many times its target.
+GRID_MAX_CROWDING = 8.0
 
 #: The default limit on the edges of a row graph (``max_edges="auto"``) is the larger of these two: 5e7 edges
 #: (1.2 GB as CSR: int32 indices, float64 distances, both directions) and 64 edges per row (a 1M-point cloud with
@@ -284,6 +292,10 @@ def _distinct_graph(P: np.ndarray, mult: np.ndarray | None, m: float, T: float, 
     n = len(P)
     if n < 2:
         return sp.csr_matrix((n, n), dtype=np.float64)
+    if not (math.isinf(m) or m >= n_rows - 1) and P.shape[1] == 3 and n >= GRID_MIN_POINTS:
+        G = _grid_graph(P, mult, int(m), T, workers, backend, max_edges if mult is None else None)
+        if G is not None:
+            return G
     index = KDIndex(P, backend=backend)
     if math.isinf(m) or m >= n_rows - 1:
         if math.isinf(T):
@@ -303,6 +315,30 @@ def _distinct_graph(P: np.ndarray, mult: np.ndarray | None, m: float, T: float, 
     box = [didx]
     del didx
     return _union(P, order, counts, box, max_edges if mult is None else None)
+
+
+def _grid_graph(P, mult, m: int, T: float, workers: int, backend: str, max_edges) -> sp.csr_matrix | None:
+    """The SPG of distinct 3-D points through the grid k-NN; None where the grid would be crowded."""
+    grid = _gridknn.build(P, m + 2, max_radius=T)
+    if grid is None or not grid.suitable(m + 2, max_crowding=GRID_MAX_CROWDING):
+        return None
+    n = len(P)
+    itype = np.int32 if n < 2**31 - 1 else np.int64
+    counts, local, far = _gridknn.spg_out_sets(grid, m, T, mult, itype)
+    order = grid.order
+    if far.size:  # rows far from every other: their out-sets from the tree, merged in storage order
+        index = KDIndex(P, backend=backend)
+        rows = order[far]
+        c, ids, _ = out_sets(index, P[rows], rows, m, T, workers=workers, weights=mult)
+        pos = np.empty(n, dtype=np.int64)
+        pos[order] = np.arange(n)
+        owner = np.concatenate([np.repeat(np.arange(n), counts), np.repeat(far, c)])  # far rows hold 0 so far
+        counts[far] = c
+        flat = np.concatenate([local, pos[ids].astype(itype)])
+        local = flat[np.argsort(owner, kind="stable")]
+        del flat, owner, index
+    del grid  # its sorted copy of the points is not kept through the assembly (peak memory)
+    return _union(P, order, counts, [local], max_edges, local_ids=True)
 
 
 def _collect_out_sets(index, P, order, m, T, workers, mult) -> tuple[np.ndarray, np.ndarray]:
@@ -424,8 +460,11 @@ def union_graph(P: np.ndarray, order: np.ndarray, counts: np.ndarray, didx: np.n
     return _union(P, order, counts, [np.array(didx, dtype=itype)], max_edges)
 
 
-def _union(P, order, counts, box: list, max_edges) -> sp.csr_matrix:
-    """:func:`union_graph` on the out-sets ``box.pop()`` (overwritten, and released as soon as used)."""
+def _union(P, order, counts, box: list, max_edges, local_ids: bool = False) -> sp.csr_matrix:
+    """:func:`union_graph` on the out-sets ``box.pop()`` (overwritten, and released as soon as used).
+
+    ``local_ids``: the sets already hold storage positions (``p`` for the row ``order[p]``), not row numbers.
+    """
     n = len(P)
     order = np.asarray(order, dtype=np.int64)
     itype = np.int32 if n < 2**31 - 1 else np.int64
@@ -434,7 +473,8 @@ def _union(P, order, counts, box: list, max_edges) -> sp.csr_matrix:
     # Work in the storage (locality) numbering: a row's neighbours are then stored nearby, which keeps the
     # merges in cache; map back to input numbering once at the end (relabelled in place: no second copy).
     local = box.pop()
-    _assemble.relabel(local, pos)
+    if not local_ids:
+        _assemble.relabel(local, pos)
     dptr = np.zeros(n + 1, dtype=np.int64)
     np.cumsum(counts, out=dptr[1:])
     # The reversed sets in one scatter pass, then each row's union as a merge of two sorted lists, in parallel.

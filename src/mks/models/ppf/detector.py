@@ -105,6 +105,19 @@ class MatchSettings:
         apart are instances, not rivals. 0 disables the test.
     rival_distance : float
         Relative to the model diameter; see ``min_margin``.
+    min_slide_drop : float
+        Pinning test: an instance is reported only when moving it by ``slide_distance`` along either direction
+        of each of the model's principal axes lowers its score (the mean of the occlusion-aware and the plain
+        score, as in the ambiguity test) by at least this much. A pose that keeps its score when slid is
+        explained by a longer surface than the object (a slender object along a pipe), not by the object. 0
+        disables the test.
+    slide_distance : float
+        Relative to the model diameter; see ``min_slide_drop``.
+    min_flip_margin : float
+        With ``flip_check``: the flip that fits closest (inliers weighted by their residual, ``soft`` of
+        :class:`~mks.models.ppf.verify.Verification`) must beat every flip that is no symmetry of the model by
+        this much, otherwise the hypothesis is rejected: which way round the object lies is then a guess (a
+        nozzle whose hose end looks like its tip end at the sampling step). 0 disables the test.
     """
 
     reference_step: int = 5
@@ -131,6 +144,9 @@ class MatchSettings:
     min_occlusion_score: float = 0.9
     min_margin: float = 0.1
     rival_distance: float = 0.1
+    min_slide_drop: float = 0.08
+    slide_distance: float = 0.2
+    min_flip_margin: float = 0.015
 
     def __post_init__(self):
         def need(cond, key, what):
@@ -162,6 +178,9 @@ class MatchSettings:
         need(0 <= self.min_margin <= 1, "min_margin", "in [0, 1]")
         need(0 <= self.min_occlusion_score <= 1, "min_occlusion_score", "in [0, 1]")
         need(self.rival_distance > 0, "rival_distance", "positive")
+        need(0 <= self.min_slide_drop <= 1, "min_slide_drop", "in [0, 1]")
+        need(self.slide_distance > 0, "slide_distance", "positive")
+        need(0 <= self.min_flip_margin <= 1, "min_flip_margin", "in [0, 1]")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -185,6 +204,9 @@ class Detection:
     occlusion : dict, optional
         With occlusion-aware verification, the counts of :meth:`~mks.models.ppf.occlusion.OcclusionScorer.score`
         (``score``, ``counted``, ``explained``, ``facing``, ``occluded``, ``violations``).
+    slide_drop : float, optional
+        The pinning test's result (see :class:`MatchSettings` ``min_slide_drop``): the least drop of the score
+        when the pose is slid along the model's axes; None when the test did not run.
     """
 
     T_scene_model: np.ndarray
@@ -193,6 +215,7 @@ class Detection:
     votes: int
     plain_score: float | None = None
     occlusion: dict | None = None
+    slide_drop: float | None = None
 
     def to_json(self) -> dict:
         """``T_scene_model``, ``score``, ``inlier_fraction``; with occlusion-aware verification also
@@ -433,14 +456,16 @@ class PPFDetector:
                 found, rejected = self._occlusion_verify(found, rejected, s_min, scorer)
                 if ms.min_margin > 0 and found:
                     tried = [self._occlusion_rescore(scorer, d) for d in tried]
-            found, rejected = self._unambiguous(found, rejected, k_max, tried)
+            slid = self._slider(cloud, vp, scorer if mode == "occlusion" else None) if ms.min_slide_drop > 0 \
+                else None
+            found, rejected = self._unambiguous(found, rejected, k_max, tried, slid)
             t2 = time.perf_counter()
         return DetectionResult(found, {"train": self.train_seconds_, "match": t1 - t0, "refine": t2 - t1},
                                verification=mode, best_rejected=None if found else rejected,
                                tree_builds=built())
 
     def _unambiguous(self, found: list[Detection], rejected: Detection | None, k_max: int,
-                     tried: list[Detection]) -> tuple[list[Detection], Detection | None]:
+                     tried: list[Detection], slid=None) -> tuple[list[Detection], Detection | None]:
         """The best ``k_max`` instances that beat every rival by ``min_margin`` (see :class:`MatchSettings`).
 
         Rivals are drawn from the other verified hypotheses: those beyond ``k_max``, the best rejected one, and
@@ -448,8 +473,16 @@ class PPFDetector:
         slides along a plane gives many overlapping, equally good poses, which suppression alone would hide."""
         ms, model = self.match_settings, self.model_
         found = sorted(found, key=lambda d: -(d.score + (d.score if d.plain_score is None else d.plain_score)))
+        unpinned: list[Detection] = []
+        if slid is not None and found:
+            # The pinning test first: a pose that slides freely is no instance, but stays a hypothesis below.
+            found = [slid(d) for d in found]
+            unpinned = [d for d in found if d.slide_drop < ms.min_slide_drop]
+            if len(unpinned) == len(found):
+                return [], found[0]
+            found = [d for d in found if d.slide_drop >= ms.min_slide_drop]
         reported = found[:k_max]
-        others = found[k_max:] + ([rejected] if rejected is not None else []) + list(tried)
+        others = found[k_max:] + unpinned + ([rejected] if rejected is not None else []) + list(tried)
         if ms.min_margin <= 0 or not reported:
             return reported, rejected
         pts = model.dense_points
@@ -475,12 +508,53 @@ class PPFDetector:
             return 0.5 * (d.score + (d.score if d.plain_score is None else d.plain_score))
 
         rivals = [d for d in others if all(apart(d, r) for r in reported)]
+        if slid is not None and rivals:
+            # A rival that keeps its score when slid along its axes is explained by a longer surface than the
+            # object (a pipe for a slender nozzle): no other place where the object itself fits.
+            need = min(key(d) for d in reported) - ms.min_margin
+            rivals = [d for d in rivals if key(d) <= need or slid(d).slide_drop >= ms.min_slide_drop]
         best_rival = max((key(d) for d in rivals), default=0.0)
         kept = [d for d in reported if key(d) >= best_rival + ms.min_margin]
         if kept:
             return kept, rejected
         # Nothing unambiguous: the best instance becomes the best rejected one.
         return [], reported[0]
+
+    def _slider(self, cloud, vp, scorer: OcclusionScorer | None):
+        """A function ``Detection -> Detection`` that fills ``slide_drop``: the score (mean of the plain and the
+        occlusion-aware one) minus the best score of the pose slid by ``slide_distance`` along either direction
+        of each principal axis of the model."""
+        from mks.spatial.kdtree import build_tree
+
+        model, ms = self.model_, self.match_settings
+        tree = cloud.dense_tree if cloud.dense_tree is not None else build_tree(cloud.dense_points)
+        ncos = math.cos(math.radians(ms.normal_tolerance_deg))
+        axes = principal_axes(model.dense_points)
+        shift = ms.slide_distance * model.diameter
+
+        def key(T: np.ndarray, d: Detection | None = None) -> float:
+            if d is None:
+                ver = verify_pose(T, model.dense_points, model.dense_normals, tree, cloud.dense_normals,
+                                  inlier_distance=ms.inlier_distance * model.step, normal_cos=ncos, viewpoint=vp,
+                                  step=model.step, coverage=model.coverage)
+                d = Detection(T, ver.score, ver.inlier_fraction, 0)
+                if scorer is not None:
+                    d = self._occlusion_rescore(scorer, d)
+            return 0.5 * (d.score + (d.score if d.plain_score is None else d.plain_score))
+
+        def slid(d: Detection) -> Detection:
+            if d.slide_drop is not None:
+                return d
+            T = np.asarray(d.T_scene_model)
+            moved = []
+            for a in (T[:3, :3] @ axes).T:
+                for sign in (1.0, -1.0):
+                    Ts = T.copy()
+                    Ts[:3, 3] += sign * shift * a
+                    moved.append(key(Ts))
+            return dataclasses.replace(d, slide_drop=float(key(T, d) - max(moved)))
+
+        return slid
 
     def _occlusion_rescore(self, scorer: OcclusionScorer, d: Detection) -> Detection:
         """``d`` with its occlusion-aware score (the plain one kept as ``plain_score``)."""
@@ -561,7 +635,7 @@ class PPFDetector:
                            ) -> tuple[list[Detection], Detection | None, list[Detection]]:
         """Refined, verified instances (plain score >= ``s_min``), the best verified hypothesis rejected, and
         every hypothesis of the first refinement stage (the ambiguity test's rivals)."""
-        from mks.geometry.icp import icp
+        from mks.geometry.icp import icp, icp_target
         from mks.spatial.kdtree import build_tree
 
         model, ms = self.model_, self.match_settings
@@ -571,6 +645,8 @@ class PPFDetector:
         eps = ms.inlier_distance * step
         ncos = math.cos(math.radians(ms.normal_tolerance_deg))
         tree = cloud.dense_tree if cloud.dense_tree is not None else build_tree(cloud.dense_points)
+        # One checked ICP target (the dense level, its tree) serves every refinement.
+        target = icp_target(cloud.dense_points, target_normals=cloud.dense_normals, tree=tree)
 
         def check(T, level):
             if level == "coarse":
@@ -596,10 +672,8 @@ class PPFDetector:
             src = model.points[visible] if visible.sum() >= 6 else model.points
             # The whole dense level is the target, through its one tree: correspondences lie within
             # ``distance`` of the model anyway.
-            res = icp(src, cloud.dense_points, target_normals=cloud.dense_normals, T_init=T,
-                      method="point_to_plane", max_iterations=ms.icp_iterations,
-                      max_correspondence_distance=distance, trim_fraction=1.0, tolerance=1e-3 * step, workers=1,
-                      tree=tree)
+            res = icp(src, target, T_init=T, method="point_to_plane", max_iterations=ms.icp_iterations,
+                      max_correspondence_distance=distance, trim_fraction=1.0, tolerance=1e-3 * step, workers=1)
             return res.T_target_source if res.inlier_count >= 6 else T
 
         # Stage 1: every candidate, ICP with a wide correspondence distance, then suppression.
@@ -629,27 +703,53 @@ class PPFDetector:
             return visible_mask(transform_points(T, model.points), transform_vectors(T, model.normals), vp, step)
 
         flips = model_flips(model.dense_points) if ms.flip_check else []
+        # A flip that maps the model onto itself (within half the inlier distance, mean nearest-point distance)
+        # is a symmetry: its pose is as right as the unflipped one.
+        dense_tree = cKDTree(model.dense_points) if flips else None
+        symmetric = [float(dense_tree.query(transform_points(F, model.dense_points))[0].mean()) <= 0.5 * eps
+                     for F in flips]
         for i in kept:
             T, ver, v = results[i]
             if ver.score < 0.8 * s_min or len(found) >= k_max:
                 continue
             T = refine(T, visible(T), eps)
             ver = check(T, "dense")
-            for F in flips:
+            turned = [(-1, T, ver)]
+            for k, F in enumerate(flips):
                 # The flipped pose, refined from far (it may sit a little off), then at the inlier distance.
                 Tf = T @ F
                 Tf = refine(Tf, visible(Tf), 2.0 * step)
                 Tf = refine(Tf, visible(Tf), eps)
-                vf = check(Tf, "dense")
-                if vf.score > ver.score:
-                    T, ver = Tf, vf
-            if ver.score >= s_min:
+                turned.append((k, Tf, check(Tf, "dense")))
+            def relation(a: int, k: int) -> int:
+                # The flip relating two of these poses: the product of two distinct flips about perpendicular
+                # axes is the flip about the third.
+                return a if k == -1 else k if a == -1 else 3 - a - k
+
+            b, T, ver = turned[0]
+            for k, Tf, vf in turned[1:]:
+                # Between poses that a symmetry relates, the higher score wins; otherwise the closer fit
+                # (inliers weighted by residual): an object nearly symmetric end to end (a nozzle on its hose)
+                # explains as many points either way round, but fits closer one way.
+                if (vf.score > ver.score) if symmetric[relation(b, k)] else (vf.soft > ver.soft):
+                    b, T, ver = k, Tf, vf
+            # Which way round the object lies is a guess when a flip that is no symmetry fits nearly as closely.
+            guess = ms.min_flip_margin > 0 and any(
+                k != b and not symmetric[relation(b, k)] and vf.soft > ver.soft - ms.min_flip_margin
+                for k, _, vf in turned)
+            if ver.score >= s_min and not guess:
                 found.append(Detection(T, ver.score, ver.inlier_fraction, v))
             elif ver.score > rejected.score:
                 rejected = Detection(T, ver.score, ver.inlier_fraction, v)
         found.sort(key=lambda d: -d.score)
         tried = [Detection(T, ver.score, ver.inlier_fraction, v) for T, ver, v in results]
         return found[:k_max], rejected, tried
+
+
+def principal_axes(points: np.ndarray) -> np.ndarray:
+    """The principal axes of ``points`` (M, 3) as the columns of a (3, 3) array, smallest variance first."""
+    c = points.mean(axis=0)
+    return np.linalg.eigh(np.cov((points - c).T))[1]
 
 
 def model_flips(points: np.ndarray) -> list[np.ndarray]:
@@ -668,4 +768,4 @@ def model_flips(points: np.ndarray) -> list[np.ndarray]:
 
 
 __all__ = ["VERIFY_MODES", "Detection", "DetectionResult", "MatchSettings", "PPFDetector", "model_flips",
-           "scene_viewpoint"]
+           "principal_axes", "scene_viewpoint"]

@@ -21,6 +21,7 @@ Each reference returns its best ``n_peaks`` cells (those with at least ``peak_ra
 """
 from __future__ import annotations
 
+import functools
 import math
 from concurrent.futures import ThreadPoolExecutor
 
@@ -37,16 +38,74 @@ def grid_index(points: np.ndarray, cell: float) -> tuple[np.ndarray, ...]:
     sorted distinct cell keys and each one's range in ``order``, the grid origin (3,), the grid size per axis (3,)
     and the cell edge.
     """
-    origin = points.min(axis=0) - 1e-9
-    ijk = np.floor((points - origin) / cell).astype(np.int64)
-    dims = ijk.max(axis=0) + 1
-    key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
-    order = np.argsort(key, kind="stable")
-    skey = key[order]
-    first = np.flatnonzero(np.r_[True, skey[1:] != skey[:-1]])
-    cell_end = np.r_[first[1:], len(skey)]
-    return (order.astype(np.int64), skey[first].copy(), first.astype(np.int64), cell_end.astype(np.int64), origin,
-            dims, float(cell))
+    p = np.ascontiguousarray(points, dtype=np.float64)
+    order, cell_keys, cell_start, cell_end, origin, dims = _grid_build(p, float(cell))
+    return order, cell_keys, cell_start, cell_end, origin, dims, float(cell)
+
+
+@numba.njit(cache=True, nogil=True)
+def _grid_build(p, cell):
+    """The arrays of :func:`grid_index` in one pass each: cell keys, a stable LSD radix sort (16-bit digits, as
+    many passes as the largest key needs) and the runs of equal keys."""
+    n = len(p)
+    origin = np.empty(3)
+    for c in range(3):
+        lo = p[0, c]
+        for i in range(1, n):
+            if p[i, c] < lo:
+                lo = p[i, c]
+        origin[c] = lo - 1e-9
+    ijk = np.empty((n, 3), np.int64)
+    dims = np.zeros(3, np.int64)
+    for i in range(n):
+        for c in range(3):
+            v = np.int64(math.floor((p[i, c] - origin[c]) / cell))
+            ijk[i, c] = v
+            if v + 1 > dims[c]:
+                dims[c] = v + 1
+    key = np.empty(n, np.int64)
+    kmax = 0
+    for i in range(n):
+        key[i] = (ijk[i, 0] * dims[1] + ijk[i, 1]) * dims[2] + ijk[i, 2]
+        if key[i] > kmax:
+            kmax = key[i]
+    order = np.arange(n)
+    tmp = np.empty(n, np.int64)
+    count = np.empty(65537, np.int64)
+    shift = 0
+    while shift == 0 or (kmax >> shift) > 0:
+        count[:] = 0
+        for i in range(n):
+            count[((key[order[i]] >> shift) & 0xFFFF) + 1] += 1
+        for d in range(65536):
+            count[d + 1] += count[d]
+        for i in range(n):
+            d = (key[order[i]] >> shift) & 0xFFFF
+            tmp[count[d]] = order[i]
+            count[d] += 1
+        order, tmp = tmp, order
+        shift += 16
+        if shift >= 64:
+            break
+    n_cells = 0
+    for i in range(n):
+        if i == 0 or key[order[i]] != key[order[i - 1]]:
+            n_cells += 1
+    cell_keys = np.empty(n_cells, np.int64)
+    cell_start = np.empty(n_cells, np.int64)
+    cell_end = np.empty(n_cells, np.int64)
+    c = -1
+    for i in range(n):
+        k = key[order[i]]
+        if i == 0 or k != key[order[i - 1]]:
+            c += 1
+            cell_keys[c] = k
+            cell_start[c] = i
+            if c > 0:
+                cell_end[c - 1] = i
+    if n_cells > 0:
+        cell_end[n_cells - 1] = n
+    return order, cell_keys, cell_start, cell_end, origin, dims
 
 
 @numba.njit(cache=True)
@@ -139,6 +198,112 @@ def _threaded(fn, items):
         return list(pool.map(fn, items))
 
 
+def radius_grid(points: np.ndarray, cell: float) -> tuple | None:
+    """A grid over finite ``points`` (N, 3) for :func:`nearest_within`: :func:`grid_index` and the points in
+    cell order. None when the cell keys would not fit in int64 (more than about 2**20 cells per axis)."""
+    p = np.ascontiguousarray(points, dtype=np.float64)
+    if len(p) == 0 or not cell > 0:
+        return None
+    lo, hi = _bounds(p)
+    span = (hi - lo) / cell + 2.0
+    if not np.isfinite(span).all() or float(np.prod(span)) > 2.0 ** 62:
+        return None
+    grid = grid_index(p, cell)
+    return grid + (_take_rows(p, grid[0]),)
+
+
+@numba.njit(cache=True, nogil=True)
+def _bounds(p):
+    lo = p[0].copy()
+    hi = p[0].copy()
+    for i in range(1, len(p)):
+        for c in range(3):
+            lo[c] = min(lo[c], p[i, c])
+            hi[c] = max(hi[c], p[i, c])
+    return lo, hi
+
+
+@numba.njit(cache=True, nogil=True)
+def _take_rows(p, rows):
+    out = np.empty((len(rows), 3))
+    for i in range(len(rows)):
+        for c in range(3):
+            out[i, c] = p[rows[i], c]
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _first_at_least(keys, k):
+    a, b = 0, len(keys)
+    while a < b:
+        mid = (a + b) >> 1
+        if keys[mid] < k:
+            a = mid + 1
+        else:
+            b = mid
+    return a
+
+
+@numba.njit(cache=True, nogil=True)
+def _nearest_in_grid(q, order, cell_keys, cell_start, cell_end, origin, dims, cell, sorted_p, r, out_d, out_i):
+    """For each query row: the nearest grid point closer than ``r`` (ties: the lower index), else inf and N (the
+    convention of ``cKDTree.query`` with ``distance_upper_bound``)."""
+    n = len(order)
+    n_keys = len(cell_keys)
+    r2 = r * r
+    reach = int(math.ceil(r / cell))
+    for t in range(len(q)):
+        qx, qy, qz = q[t, 0], q[t, 1], q[t, 2]
+        best = r2
+        bi = n
+        fx = (qx - origin[0]) / cell
+        fy = (qy - origin[1]) / cell
+        fz = (qz - origin[2]) / cell
+        # Far outside the grid (or NaN): nothing within reach.
+        if (fx > -reach - 1.0 and fx < dims[0] + reach + 1.0 and fy > -reach - 1.0 and fy < dims[1] + reach + 1.0
+                and fz > -reach - 1.0 and fz < dims[2] + reach + 1.0):
+            gx = int(math.floor(fx))
+            gy = int(math.floor(fy))
+            gz = int(math.floor(fz))
+            z_lo = max(gz - reach, 0)
+            z_hi = min(gz + reach, dims[2] - 1)
+            for ix in range(max(gx - reach, 0), min(gx + reach + 1, dims[0])):
+                for iy in range(max(gy - reach, 0), min(gy + reach + 1, dims[1])):
+                    # The cells of one (ix, iy) column have consecutive keys: one search, then a scan.
+                    base = (ix * dims[1] + iy) * dims[2]
+                    c = _first_at_least(cell_keys, base + z_lo)
+                    while c < n_keys and cell_keys[c] <= base + z_hi:
+                        for oi in range(cell_start[c], cell_end[c]):
+                            dx = sorted_p[oi, 0] - qx
+                            dy = sorted_p[oi, 1] - qy
+                            dz = sorted_p[oi, 2] - qz
+                            dd = dx * dx + dy * dy + dz * dz
+                            if dd < best or (dd == best and bi < n and order[oi] < bi):
+                                best = dd
+                                bi = order[oi]
+                        c += 1
+        if bi < n:
+            out_d[t] = math.sqrt(best)
+            out_i[t] = bi
+        else:
+            out_d[t] = math.inf
+            out_i[t] = n
+
+
+def nearest_within(grid: tuple, queries: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """Nearest point of a :func:`radius_grid` to each query (Q, 3) among those closer than ``radius``: distances
+    (Q,) and indices (Q,) into the grid's points, inf and N where there is none, as
+    ``cKDTree.query(queries, distance_upper_bound=radius)`` returns them. Any ``radius`` works; one at most the
+    grid's cell visits 27 cells per query."""
+    order, cell_keys, cell_start, cell_end, origin, dims, cell, sorted_p = grid
+    q = np.ascontiguousarray(queries, dtype=np.float64).reshape(-1, 3)
+    out_d = np.empty(len(q))
+    out_i = np.empty(len(q), np.int64)
+    _nearest_in_grid(q, order, cell_keys, cell_start, cell_end, origin, dims, float(cell), sorted_p, float(radius),
+                     out_d, out_i)
+    return out_d, out_i
+
+
 @numba.njit(cache=True, nogil=True)
 def _gather(px, py, pz, sp, order, cell_keys, cell_start, cell_end, origin, dims, cell, r2, out):
     """Indices of the points within ``sqrt(r2)`` of ``(px, py, pz)`` (itself excluded) into ``out``; the count."""
@@ -190,6 +355,46 @@ def _bin_range(q, limit, spread, is_distance):
     return b, 1
 
 
+#: Cells of :func:`cos_bin_table` over the cosine's range [-1, 1].
+COS_CELLS = 1 << 13
+
+
+@functools.lru_cache(maxsize=16)
+def cos_bin_table(angle_bins: int, spread: float, cells: int = COS_CELLS) -> np.ndarray:
+    """What :func:`_bin_range` answers for an angle, tabulated over its cosine, shape (cells,) int64.
+
+    Cell ``k`` covers cosines ``[-1 + 2k / cells, -1 + 2(k + 1) / cells]``. Its entry is ``4 * first_bin + count``
+    when every angle of the cell (widened by far more than the rounding of a cosine or an arc tangent) gets that
+    answer, and -1 where a bin edge or a spread threshold lies inside: there the kernel computes the angle. The
+    table thus gives exactly the bins of the arc tangent while skipping it for almost every pair.
+    """
+    k = np.arange(cells)
+    c_lo = np.clip(-1.0 + 2.0 * k / cells - 1e-12, -1.0, 1.0)
+    c_hi = np.clip(-1.0 + 2.0 * (k + 1) / cells + 1e-12, -1.0, 1.0)
+    scale = angle_bins / math.pi
+    q_lo = np.arccos(c_hi) * scale - 1e-9
+    q_hi = np.arccos(c_lo) * scale + 1e-9
+    # Where the answer changes: at every bin edge and at both spread thresholds of every bin.
+    marks = np.sort(np.concatenate([np.arange(angle_bins + 1.0), np.arange(angle_bins) + spread,
+                                    np.arange(angle_bins) + 1.0 - spread]))
+    inside = np.searchsorted(marks, q_lo, side="right") != np.searchsorted(marks, q_hi, side="left")
+    out = np.full(cells, -1, np.int64)
+    for i in np.flatnonzero(~inside):
+        first, count = _bin_range(0.5 * (q_lo[i] + q_hi[i]), angle_bins, spread, False)
+        out[i] = 4 * first + count
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _cos_cell(c, half_cells):
+    """The :func:`cos_bin_table` cell of a cosine (clamped to [-1, 1]; NaN goes to the first cell)."""
+    if c > 1.0:
+        c = 1.0
+    elif not c >= -1.0:
+        c = -1.0
+    return min(int((c + 1.0) * half_cells), int(2 * half_cells) - 1)
+
+
 @numba.njit(cache=True, nogil=True)
 def _top_cells(acc, touched, n_touched, n_peaks, top_v, top_c):
     """The ``n_peaks`` best touched cells into ``top_v, top_c`` (best first); clears the touched cells."""
@@ -212,9 +417,11 @@ def _top_cells(acc, touched, n_touched, n_peaks, top_v, top_c):
 @numba.njit(cache=True, nogil=True)
 def _vote_range(r_lo, r_hi, sp, sn, refs, frames, order, cell_keys, cell_start, cell_end, origin, dims, cell,
                 slots, offsets, e_ref, e_phi, n_model, distance_step, distance_bins, angle_bins, alpha_bins,
-                min_normal_angle, spread, radius, n_peaks, peak_ratio):
-    """Vote for references ``r_lo <= ri < r_hi`` (see :func:`vote`); returns their rows of the outputs."""
+                min_normal_angle, spread, radius, n_peaks, peak_ratio, cos_bins, inv_n):
+    """Vote for references ``r_lo <= ri < r_hi`` (see :func:`vote`); returns their rows of the outputs.
+    ``cos_bins`` is :func:`cos_bin_table` for the angle bins, ``inv_n`` the inverse lengths of ``sn``."""
     n_refs = r_hi - r_lo
+    half_cells = 0.5 * len(cos_bins)
     out_m = np.full((n_refs, n_peaks), -1, np.int64)
     out_a = np.full((n_refs, n_peaks), -1, np.int64)
     out_v = np.zeros((n_refs, n_peaks), np.int64)
@@ -251,20 +458,33 @@ def _vote_range(r_lo, r_hi, sp, sn, refs, frames, order, cell_keys, cell_start, 
             dx = sp[j, 0] - px
             dy = sp[j, 1] - py
             dz = sp[j, 2] - pz
-            lo[0], cnt[0] = _bin_range(math.sqrt(dx * dx + dy * dy + dz * dz) / distance_step, distance_bins,
-                                       spread, True)
+            dist = math.sqrt(dx * dx + dy * dy + dz * dz)
+            lo[0], cnt[0] = _bin_range(dist / distance_step, distance_bins, spread, True)
             if cnt[0] == 0:
                 continue
-            lo[1], cnt[1] = _bin_range(_angle(nx, ny, nz, dx, dy, dz) * ang_scale, a_bins, spread, False)
-            lo[2], cnt[2] = _bin_range(_angle(mx, my, mz, dx, dy, dz) * ang_scale, a_bins, spread, False)
-            lo[3], cnt[3] = _bin_range(_angle(nx, ny, nz, mx, my, mz) * ang_scale, a_bins, spread, False)
-            vy = frames[ri, 1, 0] * dx + frames[ri, 1, 1] * dy + frames[ri, 1, 2] * dz
-            vz = frames[ri, 2, 0] * dx + frames[ri, 2, 1] * dy + frames[ri, 2, 2] * dz
-            phi_s = math.atan2(vz, vy)
-            phi_pos = phi_s if phi_s >= 0.0 else phi_s + TWO_PI
-            bit = np.uint64(1) << np.uint64(min(int(phi_pos / alpha_step), alpha_bins - 1))
+            # The angle bins from the cosines through the table; the arc tangent only where it cannot decide.
+            inv_d = 1.0 / dist
+            code = cos_bins[_cos_cell((nx * dx + ny * dy + nz * dz) * inv_n[r] * inv_d, half_cells)]
+            if code >= 0:
+                lo[1], cnt[1] = code >> 2, code & 3
+            else:
+                lo[1], cnt[1] = _bin_range(_angle(nx, ny, nz, dx, dy, dz) * ang_scale, a_bins, spread, False)
+            code = cos_bins[_cos_cell((mx * dx + my * dy + mz * dz) * inv_n[j] * inv_d, half_cells)]
+            if code >= 0:
+                lo[2], cnt[2] = code >> 2, code & 3
+            else:
+                lo[2], cnt[2] = _bin_range(_angle(mx, my, mz, dx, dy, dz) * ang_scale, a_bins, spread, False)
+            code = cos_bins[_cos_cell((nx * mx + ny * my + nz * mz) * inv_n[r] * inv_n[j], half_cells)]
+            if code >= 0:
+                lo[3], cnt[3] = code >> 2, code & 3
+            else:
+                lo[3], cnt[3] = _bin_range(_angle(nx, ny, nz, mx, my, mz) * ang_scale, a_bins, spread, False)
             pair_id += 1
             stats[0] += 1
+            # The planar angle only once a bin holds model pairs (most features match none).
+            have_phi = False
+            phi_s = 0.0
+            bit = np.uint64(0)
             # The (up to 16) bins, in the order of a 4-bit counter whose bit k picks dimension k's second bin
             # (dimension 0 fastest): the order in which cells are first touched decides ties among peaks.
             for i3 in range(cnt[3]):
@@ -277,6 +497,13 @@ def _vote_range(r_lo, r_hi, sp, sn, refs, frames, order, cell_keys, cell_start, 
                             slot = slots[(lo[0] + i0) * a_bins * a_bins * a_bins + k1]
                             if slot < 0:
                                 continue
+                            if not have_phi:
+                                vy = frames[ri, 1, 0] * dx + frames[ri, 1, 1] * dy + frames[ri, 1, 2] * dz
+                                vz = frames[ri, 2, 0] * dx + frames[ri, 2, 1] * dy + frames[ri, 2, 2] * dz
+                                phi_s = math.atan2(vz, vy)
+                                phi_pos = phi_s if phi_s >= 0.0 else phi_s + TWO_PI
+                                bit = np.uint64(1) << np.uint64(min(int(phi_pos / alpha_step), alpha_bins - 1))
+                                have_phi = True
                             if fstamp[slot] != ri:
                                 fstamp[slot] = ri
                                 fbits[slot] = np.uint64(0)
@@ -343,7 +570,8 @@ def vote(sp, sn, refs, frames, grid, slots, offsets, e_ref, e_phi, n_model, dist
     args = (sp, sn, refs, frames, order, cell_keys, cell_start, cell_end, origin, dims, float(cell), slots,
             offsets, e_ref, e_phi, int(n_model), float(distance_step), int(distance_bins), int(angle_bins),
             int(alpha_bins), float(min_normal_angle), float(spread), float(radius), int(n_peaks),
-            float(peak_ratio))
+            float(peak_ratio), cos_bin_table(int(angle_bins), float(spread)),
+            1.0 / np.sqrt(sn[:, 0] ** 2 + sn[:, 1] ** 2 + sn[:, 2] ** 2))
     parts = _threaded(lambda b: _vote_range(b[0], b[1], *args), blocks)
     if not parts:
         empty = np.zeros((0, n_peaks), np.int64)

@@ -12,6 +12,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from mks.errors import InputError
+from mks.models.ppf.kernels import nearest_within, radius_grid
 from mks.spatial.kdtree import build_tree, check_tree
 from mks.transform import transform_points, transform_vectors
 from mks.validation import as_points, check_positive
@@ -25,8 +26,10 @@ ANGULAR_RADIUS = float(np.radians(0.25))
 class OcclusionScorer:
     """Occlusion-aware scores of pose hypotheses against one scene seen from one viewpoint.
 
-    The two k-d trees the test needs (scene points, and their directions from the sensor) are built once here
-    and serve every hypothesis.
+    The two indexes the test needs (scene points, and their directions from the sensor as points on the unit
+    sphere) are built once and serve every hypothesis: uniform hash grids whose cell is the query radius
+    (:func:`~mks.models.ppf.kernels.nearest_within`, exact nearest-within-radius answers, built in a few
+    milliseconds where a k-d tree over a 300k-point frame takes a tenth of a second).
 
     Parameters
     ----------
@@ -41,7 +44,8 @@ class OcclusionScorer:
         Radians: the scene point nearest in direction to a model point's ray stands for that ray when it lies
         within this angle (a few times the sensors' angular sampling); farther, the ray is unobserved.
     tree : scipy.spatial.cKDTree, optional
-        Prebuilt index over the finite rows of ``scene_points``, in order; built here when None.
+        Prebuilt index over the finite rows of ``scene_points``, in order; it then answers the inlier queries
+        (otherwise a grid does, built at the first :meth:`score` for its ``inlier_distance``).
     """
 
     def __init__(self, scene_points, viewpoint, *, depth_margin: float = DEPTH_MARGIN,
@@ -56,11 +60,29 @@ class OcclusionScorer:
         self.depth_margin = check_positive(depth_margin, "depth_margin", allow_zero=True)
         self.angular_radius = check_positive(angular_radius, "angular_radius")
         self.points = sp
-        self.tree = build_tree(sp) if tree is None else check_tree(tree, len(sp))
+        self.tree = None if tree is None else check_tree(tree, len(sp))
         rel = sp - vp
-        self._range = np.linalg.norm(rel, axis=1)
-        # Directions as points on the unit sphere: chord length ~ angle.
-        self._ray_tree = build_tree(rel / self._range[:, None])
+        self._range = np.sqrt(rel[:, 0] ** 2 + rel[:, 1] ** 2 + rel[:, 2] ** 2)
+        # Directions as points on the unit sphere: chord length ~ angle. A point at the viewpoint has none.
+        with np.errstate(invalid="ignore", divide="ignore"):
+            self._dirs = np.ascontiguousarray(rel / self._range[:, None])
+        self._dirs[self._range == 0] = 2.0  # off the unit sphere: never within the angular radius
+        self._ray_grid = radius_grid(self._dirs, self.angular_radius)
+        self._ray_tree = build_tree(self._dirs) if self._ray_grid is None else None
+        self._grids: dict[float, tuple | None] = {}
+
+    def _scene_nearest(self, q: np.ndarray, inlier_distance: float) -> np.ndarray:
+        """Distance from each row of ``q`` to the nearest scene point closer than ``inlier_distance`` (inf if
+        none)."""
+        if self.tree is not None:
+            return self.tree.query(q, distance_upper_bound=inlier_distance)[0]
+        key = float(inlier_distance)
+        if key not in self._grids:
+            self._grids[key] = radius_grid(self.points, key)
+            if self._grids[key] is None:  # too wide for a grid: a tree instead
+                self.tree = build_tree(self.points)
+                return self.tree.query(q, distance_upper_bound=inlier_distance)[0]
+        return nearest_within(self._grids[key], q, key)[0]
 
     def score(self, T_scene_model: np.ndarray, model_points: np.ndarray, model_normals: np.ndarray, *,
               inlier_distance: float) -> dict:
@@ -88,14 +110,18 @@ class OcclusionScorer:
         rng_m = np.linalg.norm(to_vp, axis=1)
         facing = np.einsum("ij,ij->i", mn, to_vp) > 0  # back faces cannot be seen
         # The scene point nearest in direction to each model point's ray.
-        dist, j = self._ray_tree.query(-to_vp / rng_m[:, None], distance_upper_bound=self.angular_radius)
+        rays = -to_vp / rng_m[:, None]
+        if self._ray_grid is not None:
+            dist, j = nearest_within(self._ray_grid, rays, self.angular_radius)
+        else:
+            dist, j = self._ray_tree.query(rays, distance_upper_bound=self.angular_radius)
         observed = facing & np.isfinite(dist)
         r_scene = np.where(observed, self._range[np.minimum(j, len(sp) - 1)], np.nan)
         with np.errstate(invalid="ignore"):
             occluded = observed & (r_scene < rng_m - self.depth_margin)
             violation = observed & (r_scene > rng_m + self.depth_margin)
         counted = facing & ~occluded
-        d, _ = self.tree.query(mp[counted], distance_upper_bound=inlier_distance)
+        d = self._scene_nearest(mp[counted], inlier_distance)
         # A point is explained by a scene point near it, unless the sensor saw through it along its own ray.
         explained = int((np.isfinite(d) & ~violation[counted]).sum())
         n = int(counted.sum())

@@ -46,11 +46,11 @@ def voxel_subsample(points: np.ndarray, normals: np.ndarray | None, step: float,
     if len(p) == 0:
         return p.copy(), (None if normals is None else np.zeros((0, 3)))
     inverse, _ = voxel_keys(p, step)
-    order = np.argsort(inverse, kind="stable")
-    skey = inverse[order]
-    starts = np.flatnonzero(np.r_[True, skey[1:] != skey[:-1]])
+    # Voxels are numbered in order of their first point: a counting sort is the stable sort by voxel.
+    order, bounds = _group_order(inverse, int(inverse.max()) + 1)
+    starts = bounds[:-1]
     if normals is None:
-        counts = np.diff(np.r_[starts, len(p)])
+        counts = np.diff(bounds)
         return np.add.reduceat(p[order], starts, axis=0) / counts[:, None], None
     n = np.asarray(normals, dtype=np.float64)
     if n.shape != p.shape:
@@ -58,13 +58,31 @@ def voxel_subsample(points: np.ndarray, normals: np.ndarray | None, step: float,
     cos_thr = float(np.cos(np.radians(min(max(normal_angle_deg, 0.0), 180.0))))
     if normal_angle_deg >= 180.0:
         cos_thr = -2.0
-    out_p, out_n = _normal_clusters(p[order], n[order], np.r_[starts, len(p)].astype(np.int64), cos_thr)
+    out_p, out_n = _normal_clusters(p, n, order, bounds, cos_thr)
     return out_p, out_n
 
 
 @numba.njit(cache=True)
-def _normal_clusters(p, n, bounds, cos_thr):
-    m = len(p)
+def _group_order(inverse, n_groups):
+    """Rows sorted by group, stable, and the group bounds (n_groups + 1,): a counting sort."""
+    bounds = np.zeros(n_groups + 1, np.int64)
+    for i in range(len(inverse)):
+        bounds[inverse[i] + 1] += 1
+    for g in range(n_groups):
+        bounds[g + 1] += bounds[g]
+    fill = bounds[:-1].copy()
+    order = np.empty(len(inverse), np.int64)
+    for i in range(len(inverse)):
+        g = inverse[i]
+        order[fill[g]] = i
+        fill[g] += 1
+    return order, bounds
+
+
+@numba.njit(cache=True)
+def _normal_clusters(p_all, n_all, order, bounds, cos_thr):
+    """Normal clusters of each voxel; voxel ``g`` holds rows ``order[bounds[g]:bounds[g + 1]]``."""
+    m = len(order)
     sums = np.zeros((m, 3))
     nsum = np.zeros((m, 3))
     seed = np.zeros((m, 3))
@@ -72,20 +90,21 @@ def _normal_clusters(p, n, bounds, cos_thr):
     k = 0
     for g in range(len(bounds) - 1):
         first = k
-        for i in range(bounds[g], bounds[g + 1]):
+        for oi in range(bounds[g], bounds[g + 1]):
+            i = order[oi]
             found = -1
             for c in range(first, k):
-                if seed[c, 0] * n[i, 0] + seed[c, 1] * n[i, 1] + seed[c, 2] * n[i, 2] >= cos_thr:
+                if seed[c, 0] * n_all[i, 0] + seed[c, 1] * n_all[i, 1] + seed[c, 2] * n_all[i, 2] >= cos_thr:
                     found = c
                     break
             if found < 0:
                 found = k
                 for j in range(3):
-                    seed[k, j] = n[i, j]
+                    seed[k, j] = n_all[i, j]
                 k += 1
             for j in range(3):
-                sums[found, j] += p[i, j]
-                nsum[found, j] += n[i, j]
+                sums[found, j] += p_all[i, j]
+                nsum[found, j] += n_all[i, j]
             count[found] += 1.0
     out_p = np.empty((k, 3))
     out_n = np.empty((k, 3))

@@ -74,12 +74,16 @@ def view_coverage(points: np.ndarray, normals: np.ndarray, step: float, *, n_vie
 @dataclasses.dataclass(frozen=True)
 class Verification:
     """Score of one pose: ``score`` over the counted (visible) model points, ``inlier_fraction`` over all of them,
-    and the scene rows that explain model points (``scene_inliers``, for suppression)."""
+    and the scene rows that explain model points (``scene_inliers``, for suppression). ``soft`` is ``score`` with
+    each inlier weighted by ``1 - (d / inlier_distance)**2`` (d its distance to the scene): two poses that
+    explain as many points, one of them fitting closer, differ in it (a near-symmetric object turned end to
+    end)."""
 
     score: float
     inlier_fraction: float
     scene_inliers: np.ndarray
     visible: np.ndarray
+    soft: float = 0.0
 
 
 def verify_pose(T_scene_model: np.ndarray, model_points: np.ndarray, model_normals: np.ndarray,
@@ -89,7 +93,8 @@ def verify_pose(T_scene_model: np.ndarray, model_points: np.ndarray, model_norma
     ``arccos(normal_cos)``.
 
     With a ``viewpoint`` only visible model points count, and the count is at least ``coverage`` (the model's
-    :func:`view_coverage`) times the number of model points.
+    :func:`view_coverage`) times the number of model points. The result's ``soft`` weights each counted inlier by
+    ``1 - (d / inlier_distance)**2``, ``d`` its distance to the nearest scene point.
     """
     p = transform_points(T_scene_model, model_points)
     n = transform_vectors(T_scene_model, model_normals)
@@ -103,8 +108,10 @@ def verify_pose(T_scene_model: np.ndarray, model_points: np.ndarray, model_norma
     else:
         vis = visible_mask(p, n, viewpoint, step)
         counted = max(int(vis.sum()), coverage * len(p), 1)
-    return Verification(float((ok & vis).sum() / counted), float(ok.sum() / max(len(p), 1)),
-                        np.unique(j[ok]), vis)
+    good = ok & vis
+    soft = float(np.sum(1.0 - (dist[good] / inlier_distance) ** 2)) / counted
+    return Verification(float(good.sum() / counted), float(ok.sum() / max(len(p), 1)),
+                        np.unique(j[ok]), vis, soft)
 
 
 def suppress(scores: np.ndarray, inliers: list[np.ndarray], n_scene: int, *, max_overlap: float) -> list[int]:
