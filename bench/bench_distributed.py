@@ -164,7 +164,7 @@ _LABELS = {"mks": "mks station, PCD source (records) -> decoded Frame",
 
 def run(quick: bool = False):
     n = 50_000 if quick else N_POINTS
-    burst, paced = (10, 10) if quick else (100, 50)
+    burst, paced = (10, 10) if quick else (100, 200)  # p99 of 200 paced frames, not the maximum of a few
     rounds = 1 if quick else 5
     from mks.io import read, write
 
