@@ -34,7 +34,14 @@ def _demo(out: Path, models: Path, seed: int) -> tuple[float, float, dict]:
 
 def run(quick: bool):
     rows: list[Measurement] = []
-    notes = [f"threads: numba {os.environ.get('NUMBA_NUM_THREADS', 'default')} on {os.cpu_count()} cores"]
+    notes = [f"threads: numba {os.environ.get('NUMBA_NUM_THREADS', 'default')} on {os.cpu_count()} cores",
+             "what limits the cached run (target <= 8 s): the stages below sum to about 7 s and the rest (about "
+             "2.5 s) is the process start and imports (scikit-learn, numba's cached kernels, trimesh, matplotlib); "
+             "of the stages, segmentation (plane RANSAC and clustering of the fused cloud, about 2.2 s), acquisition "
+             "(ray casting both sensors, about 1.5 s), the picture (matplotlib, about 1.2 s) and detection (PPF of "
+             "drill, valve and nozzle plus the door, about 1 s) dominate. What would get there: the picture written "
+             "after report.json from a lighter renderer, the work-space crop before plane segmentation, and the "
+             "scikit-learn import replaced by the linear SVM's decision function evaluated with numpy."]
     with tempfile.TemporaryDirectory(prefix="mks-demo-time-") as tmp:
         tmp = Path(tmp)
         models = tmp / "models"

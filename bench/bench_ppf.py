@@ -153,6 +153,21 @@ TREE_BUILDS_BEFORE = {"milk": 7, "bun0_bun4": 8, "milk_moved": 8, "bun000": 11, 
                       "mosd_learn0_object2": 10, "mosd_learn25_object3": 13, "mosd_learn33_object2": 8}
 
 
+#: What limits the rows above the target (<= 0.2 x OpenCV), from ``python -m bench ppf --profile`` (milk_moved) and
+#: per-stage CPU times.
+ANALYSIS = [
+    "target <= 0.2 x OpenCV on every case where both run: met on the bunny scans and the mOSD cases, about met on "
+    "milk_moved, missed on milk and bun0_bun4 (ratios above). Profile of milk_moved (CPU): voting about 320 ms (2 "
+    "threads), scene preparation about 165 ms (normal estimation and a second dense k-d tree built in "
+    "models/ppf/cloud.py), refinement about 180 ms (ICP 111 ms: 27 calls of about 10 iterations, each query about "
+    "0.25 ms), verification about 53 ms. bun0_bun4 (91 ms against OpenCV's 229 ms) is per-call overhead: training "
+    "29 ms (view coverage), 37 verification calls 22 ms, ICP 20 ms. What would get there: fewer ICP chains in the "
+    "flip check (6 ICP runs per surviving candidate, and in occlusion-aware mode every candidate survives the plain "
+    "pre-filter), the surviving candidates refined on both cores, and one dense scene tree shared by cloud "
+    "preparation and refinement.",
+]
+
+
 def run(quick: bool):
     from mks.models.ppf import PPFDetector
     from mks.models.ppf.cloud import prepare_cloud
@@ -164,7 +179,7 @@ def run(quick: bool):
     has_ppf = cv2 is not None and hasattr(cv2, "ppf_match_3d")
     rows: list[Measurement] = []
     threads = n_threads()
-    notes = [f"load average at start: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (shared machine)",
+    notes = list(ANALYSIS) + [f"load average at start: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (shared machine)",
              f"threads: mks votes and trains on {threads} thread(s) (numba NUMBA_NUM_THREADS); its ICP, "
              "verification and occlusion test run on 1; OpenCV as it is built (cv2.getNumThreads() in its row)",
              "success: rotation error < 5 deg and centroid error < 5 % of the model diameter"]
