@@ -47,12 +47,6 @@ def detect_target(detector, acquired, segments: list[dict], settings) -> DetectO
     return detect_object(detector, acquired, segments, settings, cls=settings.target)
 
 
-def _upright(d, T_world_frame: np.ndarray, max_tilt_deg: float = 10.0) -> bool:
-    """Whether the model's z axis stands within ``max_tilt_deg`` of the world's up direction."""
-    R = T_world_frame[:3, :3] @ np.asarray(d.T_scene_model)[:3, :3]
-    return bool(R[2, 2] >= np.cos(np.radians(max_tilt_deg)))
-
-
 def cluster_coverage(d, detector, points: np.ndarray, seg: np.ndarray, distance: float = 0.01) -> float:
     """The fraction of the cluster a pose lies on (the segment most of the moved model's near points belong to)
     that the moved model explains within ``distance`` metres: the two-sided check that an object found on a
@@ -70,47 +64,37 @@ def cluster_coverage(d, detector, points: np.ndarray, seg: np.ndarray, distance:
     return float(near[seg == host].mean())
 
 
-def detect_object(detector, acquired, segments: list[dict], settings, *, cls: str, whole_scene: bool = False,
-                  upright: bool = False, min_coverage: float = 0.0) -> DetectOutcome:
-    """Search one object: as :func:`detect_target` for the class ``cls``, or, with ``whole_scene``, in the
-    whole filtered scene (an object that is no cluster on a support plane, such as a door in its wall) under
-    the stricter test. ``upright`` keeps only poses whose model z axis is vertical (a door hangs upright; lying
-    on the floor it would fit any plane); ``min_coverage`` keeps only poses that explain at least that fraction
-    of the cluster they lie on (:func:`cluster_coverage`). The outcome's ``best_rejected`` is the best
-    hypothesis that failed when none passed."""
+def detect_object(detector, acquired, segments: list[dict], settings, *, cls: str,
+                  min_coverage: float = 0.0) -> DetectOutcome:
+    """Search one object as :func:`detect_target` does for the class ``cls``; ``min_coverage`` keeps only poses
+    that explain at least that fraction of the cluster they lie on (:func:`cluster_coverage`). The outcome's
+    ``best_rejected`` is the best hypothesis that failed when none passed."""
     classified = acquired.classified
     seg = np.asarray(classified["segment"])
     whole = np.asarray(acquired.filtered.transformed(acquired.T_frame_filtered).xyz, dtype=np.float64)
     class_segments = [o["segment"] for o in segments if o["class"] == cls]
     all_segments = [o["segment"] for o in segments]
     seconds = {"match": 0.0, "refine": 0.0}
-    if whole_scene:
-        searches = [("whole scene", None, settings.fallback_min_score, settings.fallback_min_detector_score, 1)]
-    else:
-        searches = [(f"{cls} clusters", class_segments, settings.min_score, 0.0, 3),
-                    ("all clusters", all_segments, settings.fallback_min_score,
-                     settings.fallback_min_detector_score, 1)]
+    searches = [(f"{cls} clusters", class_segments, settings.min_score, 0.0, 3),
+                ("all clusters", all_segments, settings.fallback_min_score, settings.fallback_min_detector_score, 1)]
     rejected = None
     for label, candidates, need, need_plain, instances in searches:
-        if candidates is None:
-            points = whole
-        else:
-            rows = np.isin(seg, candidates)
-            if not candidates or not rows.any():
-                continue
-            points = classified.select(rows).xyz
-        res = detector.detect(points, viewpoint=acquired.viewpoint, instances=5 if upright else instances,
+        rows = np.isin(seg, candidates)
+        if not candidates or not rows.any():
+            continue
+        points = classified.select(rows).xyz
+        res = detector.detect(points, viewpoint=acquired.viewpoint, instances=instances,
                               verify="occlusion" if acquired.viewpoint is not None else "plain",
                               min_score=need, min_plain_score=need_plain, occluders=whole)
         for k in seconds:
             seconds[k] += res.seconds[k]
-        found = [d for d in res.instances if not upright or _upright(d, acquired.T_world_frame)]
+        found = list(res.instances)
         if min_coverage > 0:
             xyz = np.asarray(classified.xyz, dtype=np.float64)
             found = [d for d in found if cluster_coverage(d, detector, xyz, seg) >= min_coverage]
         if found:
             return DetectOutcome(found[:1], label, seconds)
-        for d in res.instances:  # poses that passed but lie on their side
+        for d in res.instances:  # poses that passed but explain too little of their cluster
             if rejected is None or d.score > rejected.score:
                 rejected = d
         if res.best_rejected is not None and (rejected is None or res.best_rejected.score > rejected.score):

@@ -20,7 +20,8 @@ TRAINING_OBJECTS = {
 }
 
 #: The DRC objects the demo poses besides the target: scene object name -> (class, library name, parameters),
-#: each PPF model trained on the procedural mesh in the frame the scene places it in.
+#: each PPF model trained on the procedural mesh in the frame the scene places it in. The door has no PPF model
+#: (``mks.models.door`` finds it and its handle); its entry names it as a posed object.
 POSED_OBJECTS = {
     "drill": ("drill", "drill", {}),
     "valve": ("valve", "valve_wheel", {}),
