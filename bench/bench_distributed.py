@@ -12,8 +12,14 @@ blocking congestion control):
   frame). The ``file`` driver keeps the file's frame in memory, as a sensor's driver holds its latest frame; every
   published frame is still encoded anew: its stamp, points and ``is_dense`` are written into the payload (a buffer
   Zenoh has finished copying may be written over, but no encoded bytes are reused);
+  The station puts each payload from its shared-memory pool (:mod:`mks.net.shm`), as it does by default;
 - **raw zenoh put**: the same payload bytes, serialized once, put with a small JSON attachment; the subscriber
-  takes the bytes.
+  takes the bytes;
+- **raw zenoh put from shared memory**: the same, each put from a fresh shared-memory buffer holding a copy of the
+  bytes: the cost floor of a publisher that writes each frame once (mks writes it twice: encoding it, then into
+  the pool, because a Zenoh shared-memory buffer takes only ``bytes`` from Python, not a numpy view).
+
+Each burst also reports the CPU time per frame of the publisher process (all its threads) and of the subscriber.
 
 Cases: *throughput* (frames sent back to back; the time per frame, the median of bursts that alternate between
 mks and raw, with frames/s and MB/s in the note) and
@@ -62,7 +68,15 @@ def _wait_matching(pub, timeout: float = 20.0) -> None:
         time.sleep(0.01)
 
 
-def _publish_raw(port: int, spec: Path, frames: int, rate: float) -> None:
+def _report_cpu(c0: float, frames: int) -> None:
+    """The publisher process's CPU time per frame (all its threads: encoding, the sender, Zenoh's), for the
+    subscriber to read from this process's stdout."""
+    print(json.dumps({"cpu_per_frame_s": (time.process_time() - c0) / max(frames, 1)}), flush=True)
+
+
+def _publish_raw(port: int, spec: Path, frames: int, rate: float, shm: bool = False) -> None:
+    """Put the same payload ``frames`` times; with ``shm``, each put from a fresh shared-memory buffer holding a
+    copy of it (what a publisher that writes its bytes once, into shared memory, pays)."""
     import zenoh
 
     from mks.io import read
@@ -74,11 +88,19 @@ def _publish_raw(port: int, spec: Path, frames: int, rate: float) -> None:
     pub = session.declare_publisher("bench/raw", congestion_control=zenoh.CongestionControl.BLOCK,
                                     reliability=zenoh.Reliability.RELIABLE)
     _wait_matching(pub)
+    pool = None
+    if shm:
+        from mks.net.shm import ShmPool
+
+        pool, payload = ShmPool(), bytearray(payload)
     t0 = time.monotonic()
+    c0 = time.process_time()
     for seq in range(frames):
         if rate:
             time.sleep(max(0.0, t0 + seq / rate - time.monotonic()))
-        pub.put(payload, attachment=json.dumps({"seq": seq, "stamp_ns": time.time_ns()}).encode())
+        att = json.dumps({"seq": seq, "stamp_ns": time.time_ns()}).encode()
+        pub.put(payload if pool is None else pool.wrap(payload), attachment=att)
+    _report_cpu(c0, frames)
     time.sleep(0.5)
     session.close()
 
@@ -95,10 +117,12 @@ def _publish_mks(port: int, spec: Path, frames: int, rate: float) -> None:
     station.publish("lidar", 0)  # warm up (the typestore, the file cache); the subscriber may not see it
     _wait_matching(station._served["lidar"].publisher)
     t0 = time.monotonic()
+    c0 = time.process_time()
     for k in range(frames):
         if rate:
             time.sleep(max(0.0, t0 + k / rate - time.monotonic()))
         station.publish("lidar", k + 1)
+    _report_cpu(c0, frames)
     time.sleep(0.5)
     station.close()
     kernel.close()
@@ -114,13 +138,13 @@ def _receive(impl: str, frames: int, rate: float, spec: Path) -> dict:
 
     port = _free_port()
     session = open_session(SessionSettings(listen=(f"tcp/127.0.0.1:{port}",)))
-    arrivals: list[tuple[float, int, int]] = []  # (arrival monotonic, latency ns, bytes)
+    arrivals: list[tuple[float, int, int, float]] = []  # (arrival monotonic, latency ns, bytes, process CPU s)
     done = threading.Event()
     # The mks publisher sends one warm-up frame first, which may or may not arrive: count what the run sends.
-    key = "bench/raw" if impl == "raw" else "mks/bench/lidar"
+    key = "bench/raw" if impl.startswith("raw") else "mks/bench/lidar"
 
     def on_sample(sample: zenoh.Sample) -> None:
-        if impl == "raw":
+        if impl.startswith("raw"):
             data = sample.payload.to_bytes()
             stamp = json.loads(sample.attachment.to_bytes())["stamp_ns"]
             size = len(data)
@@ -130,19 +154,20 @@ def _receive(impl: str, frames: int, rate: float, spec: Path) -> dict:
             if header.seq == 0:  # the warm-up frame
                 return
         now = time.time_ns()
-        arrivals.append((time.monotonic(), now - stamp, size))
+        arrivals.append((time.monotonic(), now - stamp, size, time.process_time()))
         if len(arrivals) >= frames:
             done.set()
 
     sub = session.declare_subscriber(key, on_sample)
     proc = subprocess.Popen([sys.executable, "-m", "bench.bench_distributed", "--publish", impl, "--port",
                              str(port), "--spec", str(spec), "--frames", str(frames), "--rate", str(rate)],
-                            cwd=ROOT)
+                            cwd=ROOT, stdout=subprocess.PIPE, text=True)
+    out = ""
     try:
         done.wait(120)
     finally:
         try:
-            proc.wait(60)
+            out, _ = proc.communicate(timeout=60)
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
@@ -153,19 +178,23 @@ def _receive(impl: str, frames: int, rate: float, spec: Path) -> dict:
     t = np.array([a[0] for a in arrivals])
     lat = np.array([a[1] for a in arrivals]) / 1e9
     per_frame = (t[-1] - t[0]) / (len(t) - 1)
+    pub_cpu = next((json.loads(line)["cpu_per_frame_s"] for line in reversed(out.splitlines())
+                    if line.startswith("{")), float("nan"))
     return {"frames": len(arrivals), "per_frame_s": per_frame, "bytes": arrivals[0][2],
-            "p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99))}
+            "p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99)),
+            "pub_cpu": pub_cpu, "sub_cpu": (arrivals[-1][3] - arrivals[0][3]) / (len(t) - 1)}
 
 
 _SOURCES = {"mks": "lidar.pcd", "mks-columns": "lidar.npz"}
 _LABELS = {"mks": "mks station, PCD source (records) -> decoded Frame",
-           "mks-columns": "mks station, npz source (columns) -> decoded Frame", "raw": "raw zenoh put -> bytes"}
+           "mks-columns": "mks station, npz source (columns) -> decoded Frame", "raw": "raw zenoh put -> bytes",
+           "raw-shm": "raw zenoh put from shared memory -> bytes"}
 
 
 def run(quick: bool = False):
     n = 50_000 if quick else N_POINTS
-    burst, paced = (10, 10) if quick else (100, 200)  # p99 of 200 paced frames, not the maximum of a few
-    rounds = 1 if quick else 5
+    burst, paced = (10, 10) if quick else (200, 200)  # p99 of 200 paced frames, not the maximum of a few
+    rounds = 1 if quick else 7
     from mks.io import read, write
 
     rows: list[Measurement] = []
@@ -176,12 +205,12 @@ def run(quick: bool = False):
         write(cloud, Path(tmp) / "lidar.npz")
         write(cloud, Path(tmp) / "lidar.pcd", encoding="binary")
         specs = {}
-        for impl, source in (*_SOURCES.items(), ("raw", "lidar.npz")):
+        for impl, source in (*_SOURCES.items(), ("raw", "lidar.npz"), ("raw-shm", "lidar.npz")):
             specs[impl] = Path(tmp) / f"{impl}.toml"
             specs[impl].write_text('[spec]\nname = "bench"\n\n[physical.lidar]\ndriver = "file"\nrate = 10.0\n'
                                    f'params = {{ path = "{source}" }}\n')
         # Bursts alternate between the three, so that a change in the machine's load falls on all alike.
-        bursts: dict[str, list[dict]] = {"mks": [], "mks-columns": [], "raw": []}
+        bursts: dict[str, list[dict]] = {"mks": [], "mks-columns": [], "raw": [], "raw-shm": []}
         for _ in range(rounds):
             for impl in bursts:
                 bursts[impl].append(_receive(impl, burst, 0.0, specs[impl]))
@@ -192,13 +221,16 @@ def run(quick: bool = False):
     per_frame = {impl: float(np.median([b["per_frame_s"] for b in runs])) for impl, runs in bursts.items()}
     for impl, runs in bursts.items():
         mb = runs[0]["bytes"] / 2**20
+        pub_cpu = np.median([b["pub_cpu"] for b in runs]) * 1e3
+        sub_cpu = np.median([b["sub_cpu"] for b in runs]) * 1e3
         rows.append(Measurement(f"throughput, {case} (time per frame)", _LABELS[impl], per_frame[impl],
                                 sum(b["frames"] for b in runs), f"{1 / per_frame[impl]:.1f} frames/s, "
-                                f"{mb / per_frame[impl]:.0f} MB/s", is_mks=impl != "raw"))
+                                f"{mb / per_frame[impl]:.0f} MB/s; CPU per frame: publisher {pub_cpu:.2f} ms, "
+                                f"subscriber {sub_cpu:.2f} ms", is_mks=impl.startswith("mks")))
     for q in ("p50", "p99"):
         for impl, lat in paced_runs.items():
             rows.append(Measurement(f"latency {q} at 10 Hz, {case}", _LABELS[impl], lat[q], lat["frames"],
-                                    is_mks=impl != "raw"))
+                                    is_mks=impl.startswith("mks")))
     r = paced_runs["raw"]
     notes.append(f"payload {bursts['mks'][0]['bytes'] / 2**20:.2f} MiB per frame (PointCloud2 CDR, x y z intensity "
                  f"float32); the mks subscriber decodes every frame into a Frame (views on the received bytes)")
@@ -208,7 +240,8 @@ def run(quick: bool = False):
         notes.append(f"{_LABELS[impl].split(' -> ')[0]}: throughput mks / raw = "
                      f"{per_frame['raw'] / per_frame[impl]:.2f} (target >= 0.8; median of {rounds} alternating "
                      f"bursts of {burst} frames, per burst: {each}); p99 latency mks / raw = "
-                     f"{paced_runs[impl]['p99'] / r['p99']:.2f} (target <= 2)")
+                     f"{paced_runs[impl]['p99'] / r['p99']:.2f} (target <= 2); throughput against raw put from "
+                     f"shared memory = {per_frame['raw-shm'] / per_frame[impl]:.2f}")
     notes.append(f"load average {load0:.1f} at the start, {load1:.1f} at the end ({os.cpu_count()} CPUs)")
     return rows, notes
 
@@ -240,13 +273,16 @@ def _codec_rows(columns, records, quick: bool) -> list[Measurement]:
 
 def _main() -> None:
     parser = argparse.ArgumentParser()
-    parser.add_argument("--publish", choices=["mks", "mks-columns", "raw"], required=True)
+    parser.add_argument("--publish", choices=["mks", "mks-columns", "raw", "raw-shm"], required=True)
     parser.add_argument("--port", type=int, required=True)
     parser.add_argument("--spec", type=Path, required=True)
     parser.add_argument("--frames", type=int, required=True)
     parser.add_argument("--rate", type=float, default=0.0)
     a = parser.parse_args()
-    (_publish_raw if a.publish == "raw" else _publish_mks)(a.port, a.spec, a.frames, a.rate)
+    if a.publish.startswith("raw"):
+        _publish_raw(a.port, a.spec, a.frames, a.rate, shm=a.publish == "raw-shm")
+    else:
+        _publish_mks(a.port, a.spec, a.frames, a.rate)
 
 
 if __name__ == "__main__":

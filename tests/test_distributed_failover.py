@@ -144,6 +144,8 @@ def test_sigterm_releases_the_token_and_closes_the_session(tmp_path):
     (["{spec}", "--sensors", "nope"], "unknown sensor 'nope'"),
     (["{spec}", "--listen", "127.0.0.1"], "PROTOCOL/ADDRESS"),
     (["{spec}", "--max-payload-mb", "0"], "positive number of MiB"),
+    (["{spec}", "--shm-mb", "-1"], "--shm-mb: expected MiB >= 0"),
+    (["{spec}", "--shm-mb", "nan"], "--shm-mb: expected MiB >= 0"),
 ])
 def test_bad_station_arguments_are_one_line_errors(argv, match, capsys, tmp_path):
     from mks.cli import main

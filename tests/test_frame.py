@@ -162,3 +162,61 @@ def test_selection_chains_map_back_to_the_source(idx, idx2):
     b = a.select(sel)
     assert np.array_equal(b["v"], f["v"][b.source_index])
     assert np.array_equal(b.xyz, f.xyz[b.source_index])
+
+
+
+def _allclose_rigid(T, atol=1e-5):
+    """The rigid-transform test written with np.allclose: the oracle for check_transform's scalar arithmetic.
+    None where a tolerance is met within rounding (either answer is right there)."""
+    T = np.asarray(T, dtype=np.float64)
+    if not np.isfinite(T).all():
+        return False
+    R = T[:3, :3]
+    margins = np.concatenate([np.abs(T[3] - (0, 0, 0, 1)) - (1e-9 + 1e-5 * np.array([0, 0, 0, 1])),
+                              (np.abs(R @ R.T - np.eye(3)) - (atol + 1e-5 * np.eye(3))).ravel()])
+    if np.abs(margins).min() < 1e-12:
+        return None
+    return bool((margins <= 0).all() and np.linalg.det(R) >= 0)
+
+
+@given(q=st.lists(st.floats(-1, 1), min_size=4, max_size=4).filter(lambda v: sum(x * x for x in v) > 1e-3),
+       t=st.lists(st.floats(-1e3, 1e3), min_size=3, max_size=3),
+       cell=st.integers(0, 15), scale=st.sampled_from([0.0, 1e-12, 1e-9, 3e-6, 1e-5, 2e-5, 1e-3, 1.0, np.nan]),
+       flip=st.booleans())
+def test_check_transform_agrees_with_allclose_definition(q, t, cell, scale, flip):
+    from hypothesis import assume
+
+    from mks.transform import check_transform
+
+    T = from_quaternion(np.array(q) / np.linalg.norm(q))
+    if flip:
+        T[:3, 0] *= -1
+    T[:3, 3] = t
+    T.flat[cell] += scale
+    ok = _allclose_rigid(T)
+    assume(ok is not None)
+    if ok:
+        assert np.array_equal(check_transform(T), T)
+    else:
+        with pytest.raises(InputError):
+            check_transform(T)
+
+
+def test_with_meta_shares_the_checked_fields_and_equals_a_full_construction(rng):
+    f = Frame.from_xyz(rng.normal(size=(50, 3)), fields={"intensity": rng.uniform(0, 1, 50).astype(np.float32)},
+                       shape=(5, 10), frame_id="a", meta={"k": 1}, dont_care={"intensity": np.arange(50) % 3 == 0})
+    T = from_quaternion(np.array([0.9, 0.1, 0.3, 0.2]) / np.linalg.norm([0.9, 0.1, 0.3, 0.2]))
+    T[:3, 3] = (1, 2, 3)
+    g = f.with_meta(frame_id="b", stamp=2.5, T_frame_sensor=T, meta={"sensor": "s"})
+    full = Frame(dict(f.fields), schema=f.schema, shape=f.shape, frame_id="b", stamp=2.5, T_frame_sensor=T,
+                 dont_care=dict(f.dont_care), meta={"sensor": "s"})
+    assert (g.frame_id, g.stamp, g.shape, g.meta, g.schema) == (full.frame_id, full.stamp, full.shape, full.meta,
+                                                                 full.schema)
+    assert np.array_equal(g.T_frame_sensor, full.T_frame_sensor)
+    assert all(np.array_equal(g[n], full[n]) for n in g.schema)
+    assert np.array_equal(g.dont_care["intensity"], full.dont_care["intensity"])
+    assert g["x"] is f["x"] and f.frame_id == "a" and f.meta == {"k": 1}  # shared fields; the source unchanged
+    g.meta["x"] = 1
+    assert "x" not in f.meta
+    with pytest.raises(InputError):
+        f.with_meta(T_frame_sensor=np.full((4, 4), np.nan))

@@ -217,17 +217,18 @@ def test_bad_session_settings_name_the_setting(tmp_path):
 _PLAIN_TYPES = ["int8", "uint8", "int16", "uint16", "int32", "uint32", "float32", "float64"]
 
 
-@given(n=st.integers(0, 40), seed=st.integers(0, 2**16), organized=st.booleans(),
+@given(n=st.integers(0, 40), seed=st.integers(0, 2**16), organized=st.booleans(), nan=st.booleans(),
        extra=st.lists(st.tuples(st.sampled_from(_PLAIN_TYPES), st.integers(1, 3)), max_size=4))
-def test_fresh_layout_payload_equals_rosbags_serialization(n, seed, organized, extra):
-    """Frames of plain PointField types take the one-write path; oracle: rosbags' serializer of the message
-    mks.ros.pointcloud2 builds, byte for byte (padding included), and the decoded frame bit for bit."""
+def test_fresh_layout_payload_equals_rosbags_serialization(n, seed, organized, nan, extra):
+    """Frames of plain PointField types take the one-write path; oracle: rosbags' serializer of the message mks.ros.pointcloud2 builds, byte for byte (padding
+    and is_dense included: integer words may look like NaN), and the decoded frame bit for bit."""
     from mks.net.codec import _fresh_layout, serialize_cloud
     from mks.ros.pointcloud2 import serialize_pointcloud2
 
     rng = np.random.default_rng(seed)
     xyz = rng.uniform(-3, 3, size=(n, 3)).astype(np.float32)
-    xyz[::5] = np.nan
+    if nan:
+        xyz[::5] = np.nan
     fields = {}
     for k, (dtype, count) in enumerate(extra):
         dt = np.dtype(dtype)

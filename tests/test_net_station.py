@@ -383,10 +383,13 @@ def test_the_sender_puts_every_message_in_order_and_recycles_buffers():
     assert seen and len(lines) == 1 and "session closed" in lines[0]
 
 
-def test_an_in_process_station_sends_back_to_back_frames_in_order_and_bit_exact(tmp_path):
+@pytest.mark.parametrize("pool", ["default", "off", "one frame"])
+def test_an_in_process_station_sends_back_to_back_frames_in_order_and_bit_exact(tmp_path, pool):
     """Frames published faster than one at a time (the sender puts one while the next is encoded) all arrive,
-    in order, each equal to the file's points."""
+    in order, each equal to the file's points: through the shared-memory pool, without it, and with a pool of
+    one frame's size (most frames then find it still held by the subscriber and go as bytes)."""
     from mks.net import SessionSettings
+    from mks.net.shm import DEFAULT_SHM_POOL
     from mks.sensors.station import Station
 
     spec = write_station_spec(tmp_path, {"a": (cloud(20_000, seed=5), 50.0)}, name="burst")
@@ -394,7 +397,9 @@ def test_an_in_process_station_sends_back_to_back_frames_in_order_and_bit_exact(
     port = free_port()
     got = []
     with Kernel.load(spec) as k:
-        station = Station(k, name="bu", session=SessionSettings(listen=(f"tcp/127.0.0.1:{port}",)))
+        size = {"default": DEFAULT_SHM_POOL, "off": 0, "one frame": 20_000 * 16 + 4096}[pool]
+        station = Station(k, name="bu", session=SessionSettings(listen=(f"tcp/127.0.0.1:{port}",)),
+                          shared_memory=size)
         with station:
             session = client(port)
             try:
@@ -412,6 +417,33 @@ def test_an_in_process_station_sends_back_to_back_frames_in_order_and_bit_exact(
                 sub.undeclare()
             finally:
                 session.close()
+            shm = station._served["a"].sender.shm
     assert [h.seq for _, h in got] == list(range(30))
     for frame, _ in got[::7]:
         _same_fields(frame, want)
+    assert shm.shared + shm.copied == 30
+    if pool == "default":
+        assert shm.shared == 30, shm.unavailable
+    elif pool == "off":
+        assert shm.shared == 0
+    else:
+        assert shm.shared >= 1
+
+
+def test_the_shared_memory_pool_copies_what_fits_and_hands_back_the_rest():
+    from mks.errors import ConfigError
+    from mks.net.shm import ShmPool
+
+    pool = ShmPool(1 << 20, min_payload=1024)
+    small, big, too_big = bytearray(b"x" * 100), bytearray(range(256)) * 1024, bytearray(2 << 20)
+    assert pool.wrap(small) is small and pool.wrap(too_big) is too_big
+    buf = pool.wrap(big)
+    assert buf is not big and bytes(buf) == bytes(big), pool.unavailable  # a copy in shared memory
+    assert (pool.shared, pool.copied) == (1, 2)
+    off = ShmPool(0)
+    assert off.wrap(big) is big and off.unavailable
+    for bad in (-1, 1.5, True, "64", "abc"):
+        with pytest.raises(ConfigError, match="shared-memory pool size"):
+            ShmPool(bad)
+    with pytest.raises(ConfigError, match="min_payload"):
+        ShmPool(1 << 20, min_payload=0)

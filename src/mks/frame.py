@@ -470,7 +470,19 @@ class Frame:
         bad = set(changes) - {"frame_id", "stamp", "T_frame_sensor", "meta"}
         if bad:
             raise TypeError(f"with_meta got unexpected argument(s) {sorted(bad)}")
-        return self._derive(self._fields, **changes)
+        # The fields, schema and masks are this frame's, already checked and read-only: share them rather than
+        # check every field again (a driver's frame is re-stamped on every acquisition).
+        out = Frame.__new__(Frame)
+        for name in Frame.__slots__:
+            setattr(out, name, getattr(self, name))
+        out.frame_id = str(changes.get("frame_id", self.frame_id))
+        out.stamp = float(changes.get("stamp", self.stamp))
+        if "T_frame_sensor" in changes:
+            T = changes["T_frame_sensor"]
+            out._T = (_IDENTITY if T is None or T is _IDENTITY
+                      else _readonly(check_transform(T, "T_frame_sensor")))
+        out.meta = dict(changes.get("meta", self.meta) or {})
+        return out
 
     # ------------------------------------------------------------------------------------------ operations
     def select(self, index: np.ndarray | Sequence[int] | slice) -> "Frame":

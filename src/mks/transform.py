@@ -10,6 +10,7 @@ Written with numpy alone (no ``scipy.spatial``), so that reading a file header o
 """
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -29,12 +30,25 @@ def check_transform(T, name: str = "T", *, atol: float = 1e-5) -> np.ndarray:
     arr = np.asarray(T, dtype=np.float64)
     if arr.shape != (4, 4):
         raise InputError(f"{name} must have shape (4, 4), got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    # Scalar arithmetic on 16 numbers: np.allclose costs ~40 us a call, and every derived frame checks its pose.
+    # The tolerances are np.allclose's (rtol 1e-5 relative to the expected value).
+    m = arr.tolist()
+    if not all(math.isfinite(v) for row in m for v in row):
         raise InputError(f"{name} holds NaN or inf")
-    if not np.allclose(arr[3], (0, 0, 0, 1), atol=1e-9):
-        raise InputError(f"{name} last row must be [0, 0, 0, 1], got {arr[3].tolist()}")
-    R = arr[:3, :3]
-    if not np.allclose(R @ R.T, np.eye(3), atol=atol) or np.linalg.det(R) < 0:
+    last = m[3]
+    if max(abs(last[0]), abs(last[1]), abs(last[2])) > 1e-9 or abs(last[3] - 1.0) > 1e-9 + 1e-5:
+        raise InputError(f"{name} last row must be [0, 0, 0, 1], got {last}")
+    r0, r1, r2 = m[0][:3], m[1][:3], m[2][:3]
+    rows = (r0, r1, r2)
+    for i in range(3):
+        for j in range(i, 3):
+            a, b = rows[i], rows[j]
+            want = 1.0 if i == j else 0.0
+            if abs(a[0] * b[0] + a[1] * b[1] + a[2] * b[2] - want) > atol + 1e-5 * want:
+                raise InputError(f"{name} rotation part is not a proper rotation (orthonormal, det +1)")
+    det = (r0[0] * (r1[1] * r2[2] - r1[2] * r2[1]) - r0[1] * (r1[0] * r2[2] - r1[2] * r2[0])
+           + r0[2] * (r1[0] * r2[1] - r1[1] * r2[0]))
+    if det < 0:
         raise InputError(f"{name} rotation part is not a proper rotation (orthonormal, det +1)")
     return arr
 

@@ -27,6 +27,9 @@ def register(sub) -> None:
     p.add_argument("--config", metavar="ZENOH.json5", help="a Zenoh config file (TLS, user-password, routers)")
     p.add_argument("--max-payload-mb", type=float, default=None, metavar="MB",
                    help="largest frame payload to send, MiB (default 64)")
+    p.add_argument("--shm-mb", type=float, default=None, metavar="MB",
+                   help="shared-memory pool per sensor, MiB: frames of 64 KiB or more reach subscribers on this "
+                        "host without a copy in the transport (default 64; 0 turns it off)")
     p.set_defaults(func=run)
 
 
@@ -38,6 +41,7 @@ def run(args) -> int | None:
     from mks.errors import ConfigError
     from mks.net.codec import DEFAULT_MAX_PAYLOAD, payload_limit
     from mks.net.session import SessionSettings
+    from mks.net.shm import DEFAULT_SHM_POOL
     from mks.sensors.station import Station
     from mks.sensors.kernel import Kernel
 
@@ -57,7 +61,11 @@ def run(args) -> int | None:
     def log(line: str) -> None:
         print(f"mks: {line}", file=sys.stderr, flush=True)
 
-    station = Station(kernel, name=name, sensors=sensors, session=session, max_payload=max_payload, log=log)
+    if args.shm_mb is not None and not (args.shm_mb >= 0 and args.shm_mb * 2**20 < 2**40):
+        raise ConfigError(f"--shm-mb: expected MiB >= 0, got {args.shm_mb!r}")
+    shm = DEFAULT_SHM_POOL if args.shm_mb is None else int(args.shm_mb * 2**20)
+    station = Station(kernel, name=name, sensors=sensors, session=session, max_payload=max_payload,
+                      shared_memory=shm, log=log)
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:

@@ -38,6 +38,7 @@ from mks.net.codec import (
 )
 from mks.net.keys import acquire_key, alive_key, frame_key
 from mks.net.session import DEFAULT_STATION_LISTEN, SessionSettings, close_at_exit, open_session
+from mks.net.shm import DEFAULT_SHM_POOL, ShmPool
 from mks.sensors.driver import Request
 from mks.sensors.physical import PhysicalSensor
 from mks.transform import invert, transform_points
@@ -80,6 +81,9 @@ class Station:
         Largest frame payload, bytes; a larger frame is not sent (one warning per sensor).
     clock : callable
         ``clock() -> int`` nanoseconds since the Unix epoch, for ``stamp_ns``.
+    shared_memory : int
+        Size of each served sensor's Zenoh shared-memory pool, bytes (:mod:`mks.net.shm`): frames of 64 KiB or
+        more reach subscribers on this host without a copy in the transport; 0 puts every frame as bytes.
     log : callable, optional
         ``log(line)`` for status lines (serving, failing, recovered); default silent.
 
@@ -91,13 +95,15 @@ class Station:
 
     def __init__(self, kernel, *, name: str, sensors: Sequence[str] = (), session: SessionSettings | None = None,
                  max_payload: int = DEFAULT_MAX_PAYLOAD, clock: Callable[[], int] = time.time_ns,
-                 log: Callable[[str], None] | None = None):
+                 shared_memory: int = DEFAULT_SHM_POOL, log: Callable[[str], None] | None = None):
         self.kernel = kernel
         self.name = name
         self.session_settings = session or SessionSettings()
         if int(max_payload) <= 0:
             raise ConfigError(f"max payload must be > 0 bytes, got {max_payload!r}")
         self.max_payload = int(max_payload)
+        ShmPool(shared_memory)  # validates the size now, not on the first frame
+        self.shared_memory = int(shared_memory)
         self._clock = clock
         self._log = log or (lambda line: None)
         names = list(sensors) or [n for n, s in kernel.sensors.items() if isinstance(s, PhysicalSensor)]
@@ -138,7 +144,8 @@ class Station:
                 s.publisher = self._session.declare_publisher(
                     s.key, congestion_control=zenoh.CongestionControl.BLOCK,
                     reliability=zenoh.Reliability.RELIABLE)
-                s.sender = _Sender(s.publisher, name=f"mks-station-{self.name}-{s.name}", log=self._log)
+                s.sender = _Sender(s.publisher, name=f"mks-station-{self.name}-{s.name}", log=self._log,
+                                   shm=ShmPool(self.shared_memory))
                 s.queryable = self._session.declare_queryable(
                     acquire_key(s.key), lambda q, s=s: self._on_query(s, q), complete=True)
         except Exception:
@@ -326,13 +333,15 @@ class _Sender:
     """Puts one publisher's messages from a thread of its own, in the order given.
 
     :meth:`send` waits while one message is queued and not yet taken, so at most three payloads exist at a time
-    (one being put, one queued, one being encoded). Zenoh copies a payload before ``put`` returns, so a bytearray
-    payload is kept afterwards as a spare buffer for the next frame of the same size (:meth:`spare`).
+    (one being put, one queued, one being encoded). A large payload is copied into the shared-memory pool ``shm``
+    here, off the encoding thread; Zenoh copies any other before ``put`` returns. Either way a bytearray payload is
+    then kept as a spare buffer for the next frame of the same size (:meth:`spare`).
     """
 
-    def __init__(self, publisher, *, name: str, log: Callable[[str], None]):
+    def __init__(self, publisher, *, name: str, log: Callable[[str], None], shm: ShmPool | None = None):
         self._publisher = publisher
         self._log = log
+        self.shm = shm or ShmPool(0)
         self._queue: queue.Queue = queue.Queue(maxsize=1)
         self._spares: list[bytearray] = []
         self._failed = ""
@@ -361,7 +370,7 @@ class _Sender:
                 return
             payload, attachment = item
             try:
-                self._publisher.put(payload, attachment=attachment)
+                self._publisher.put(self.shm.wrap(payload), attachment=attachment)
             except Exception as exc:  # a session closing under the sender: say so once, keep draining
                 if not self._failed:
                     self._log(f"put on {self._publisher.key_expr} failed: {exc}")

@@ -1,0 +1,87 @@
+"""Publishing large payloads through Zenoh's shared memory.
+
+A payload put as ``bytes`` is copied by Zenoh into a buffer of its own and then, on loopback, through the TCP
+socket on both sides. A payload put from a shared-memory buffer crosses to a subscriber on the same host as a
+reference: one copy into the buffer, none in the transport. A subscriber on another host, or one whose session
+has shared memory off, gets the bytes as usual (Zenoh copies the buffer out for that link), so a pool is safe to use
+whoever listens.
+
+The pool is a POSIX shared-memory segment in ``/dev/shm``, made on the first payload that uses it. A process killed
+with ``kill -9`` leaves its segment behind until the next Zenoh process on the host starts (Zenoh removes orphaned
+segments then).
+"""
+from __future__ import annotations
+
+import numbers
+
+from mks.errors import ConfigError
+
+#: Default size of a station's shared-memory pool, bytes (a dozen 300k-point frames of x y z intensity).
+DEFAULT_SHM_POOL = 64 * 2**20
+
+#: Payloads smaller than this are put as bytes: the copy they would save costs less than a pool allocation.
+SHM_MIN_PAYLOAD = 64 * 2**10
+
+
+class ShmPool:
+    """Copies payloads into a Zenoh shared-memory pool, falling back to the payload itself.
+
+    Parameters
+    ----------
+    size : int
+        Pool size, bytes; 0 turns the pool off (every payload is put as given).
+    min_payload : int
+        Smallest payload that goes through the pool, bytes.
+
+    Attributes
+    ----------
+    shared : int
+        Payloads handed out as shared-memory buffers.
+    copied : int
+        Payloads handed back as given, because they were small, larger than the free pool, or shared memory is
+        unavailable here (:attr:`unavailable` says why).
+    """
+
+    def __init__(self, size: int = DEFAULT_SHM_POOL, *, min_payload: int = SHM_MIN_PAYLOAD):
+        if not _whole(size, 0):
+            raise ConfigError(f"shared-memory pool size: expected bytes >= 0, got {size!r}")
+        if not _whole(min_payload, 1):
+            raise ConfigError(f"shared-memory min_payload: expected bytes >= 1, got {min_payload!r}")
+        self.size = int(size)
+        self.min_payload = int(min_payload)
+        self.unavailable = "" if self.size else "pool size 0"
+        self.shared = 0
+        self.copied = 0
+        self._provider = None
+
+    def wrap(self, payload: bytes | bytearray):
+        """``payload`` copied into a shared-memory buffer (a ``zenoh.shm.ZShmMut`` to pass to ``put``), or
+        ``payload`` itself when it is small, does not fit in the pool's free space, or there is no pool.
+
+        Never blocks: a pool whose buffers are all still held by subscribers makes the payload go as bytes.
+        """
+        n = len(payload)
+        if self.unavailable or n < self.min_payload or n > self.size:
+            self.copied += 1
+            return payload
+        import zenoh
+
+        if self._provider is None:
+            try:
+                self._provider = zenoh.shm.ShmProvider.default_backend(self.size)
+            except Exception as exc:  # no /dev/shm, or a build without shared memory
+                self.unavailable = f"no shared-memory provider: {exc}"
+                self.copied += 1
+                return payload
+        try:
+            buf = self._provider.alloc(n, policy=zenoh.shm.GarbageCollect(zenoh.shm.Defragment()))
+        except Exception:  # every chunk is held: send this one as bytes rather than wait
+            self.copied += 1
+            return payload
+        buf[0:n] = payload
+        self.shared += 1
+        return buf
+
+
+def _whole(value, least: int) -> bool:
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool) and value >= least
