@@ -287,3 +287,30 @@ def _main() -> None:
 
 if __name__ == "__main__":
     _main()
+
+
+def profile_case(quick: bool = False):
+    """A station's main thread publishing 200 frames of 300k points (PCD source) to a session with no subscriber:
+    acquisition and encoding; the sender thread's copy into shared memory and Zenoh's threads are not in a
+    cProfile summary (they show as the main thread's waits)."""
+    from mks.io import write
+    from mks.net import SessionSettings
+    from mks.sensors.kernel import Kernel
+    from mks.sensors.station import Station
+
+    tmp = Path(tempfile.mkdtemp())
+    write(_cloud(N_POINTS), tmp / "lidar.pcd", encoding="binary")
+    spec = tmp / "s.toml"
+    spec.write_text('[spec]\nname = "bench"\n\n[physical.lidar]\ndriver = "file"\nrate = 10.0\n'
+                    'params = { path = "lidar.pcd" }\n')
+    kernel = Kernel.load(spec)
+    station = Station(kernel, name="bench", session=SessionSettings(listen=(f"tcp/127.0.0.1:{_free_port()}",)))
+    station.start()
+    count = [0]
+
+    def publish():
+        for _ in range(200):
+            count[0] += 1
+            station.publish("lidar", count[0])
+
+    return "station.publish, 200 frames of 300k points (PCD source), no subscriber", publish

@@ -249,3 +249,11 @@ def run(quick: bool):
                      f"{'yes' if any_ok else 'no'}); train {t_train:.2f} s, match {t_match:.2f} s, "
                      f"ICP {t_icp:.2f} s")
     return rows, notes
+
+
+def profile_case(quick: bool = False):
+    """milk_moved (the case farthest from its target): train, match and refine with the shipped detector."""
+    from mks.models.ppf import PPFDetector
+
+    name, model_src, scene, _ = next(c for c in cases(False) if c[0] == "milk_moved")
+    return f"{name}: train+match+refine", lambda: PPFDetector().fit(model_src).detect(scene)

@@ -206,3 +206,28 @@ def test_floating_piece_behind_a_nearer_object_is_not_joined_to_it():
         out = join_segments(pts, labels, heights=pts[:, 2], support_normals=[[0, 0, 1.0]], viewpoint=vp,
                             settings=s)
         assert (len(np.unique(out)) == 1) == joined
+
+
+@pytest.mark.parametrize("turn_deg, flip, want", [(90.0, False, 0.0), (37.0, False, 0.0), (0.0, True, 180.0)])
+def test_symmetric_error_counts_the_axis_not_the_turn_about_it(turn_deg, flip, want):
+    """A body of revolution about x turned about x is right (rotation_deg about 0, the full rotation kept
+    beside it); turned end to end it is wrong (180 degrees). Oracle: the constructed rotations."""
+    from mks.apps.orc_evaluate import symmetric_pose_error
+    from mks.apps.orc_report import format_report
+    from mks.transform import from_rotation_translation
+
+    rng = np.random.default_rng(3)
+    pts = np.c_[rng.uniform(-0.1, 0.1, 400), 0.02 * np.cos(np.linspace(0, 6.28, 400)),
+                0.02 * np.sin(np.linspace(0, 6.28, 400))]
+    T_true = from_rotation_translation(np.eye(3), (0.3, -0.2, 0.8))
+    a = np.radians(turn_deg)
+    R = np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+    if flip:
+        R = np.diag([-1.0, -1.0, 1.0]) @ R
+    err = symmetric_pose_error(T_true @ from_rotation_translation(R, (0, 0, 0)), T_true, pts, np.array([1.0, 0, 0]))
+    assert err["rotation_deg"] == pytest.approx(want, abs=1e-6) and err["axis_deg"] == err["rotation_deg"]
+    assert err["full_rotation_deg"] == pytest.approx(180.0 if flip else turn_deg, abs=1e-6)
+    report = {"detections": [{"object": "nozzle", "found": True, "score": 0.9, "T_world_object": T_true.tolist(),
+                              "error": err}], "seconds": {}, "scene": "drc", "seed": 0, "objects": [],
+              "points": {"filtered": 400}}
+    assert f"rotation {want:.2f} deg (of its symmetry axis; ADD-S" in format_report(report)

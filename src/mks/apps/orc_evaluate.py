@@ -98,15 +98,17 @@ def evaluate_detections(detections, acquired, target: str, model_points: np.ndar
 
 def symmetric_pose_error(T_est: np.ndarray, T_true: np.ndarray, model_points: np.ndarray, axis: np.ndarray
                          ) -> dict:
-    """:func:`pose_error` with the symmetry-aware terms of an object symmetric about ``axis`` (model frame):
-    ``adds_m`` (ADD-S: mean distance from each moved model point to the nearest truly placed one, metres) and
-    ``axis_deg`` (the angle between the estimated and the true axis)."""
+    """:func:`pose_error` for an object symmetric about ``axis`` (model frame): ``rotation_deg`` is the angle
+    between the estimated and the true axis (as directed vectors: an object turned end to end is wrong), also
+    given as ``axis_deg``; ``full_rotation_deg`` is the rotation error with the turn about the axis counted, and
+    ``adds_m`` the ADD-S (mean distance from each moved model point to the nearest truly placed one, metres)."""
     from scipy.spatial import cKDTree
 
     out = pose_error(T_est, T_true, model_points)
     a = np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)
     ae, at = np.asarray(T_est)[:3, :3] @ a, np.asarray(T_true)[:3, :3] @ a
-    out["axis_deg"] = float(np.degrees(np.arccos(np.clip(ae @ at, -1.0, 1.0))))
+    out["full_rotation_deg"] = out["rotation_deg"]
+    out["axis_deg"] = out["rotation_deg"] = float(np.degrees(np.arccos(np.clip(ae @ at, -1.0, 1.0))))
     moved, truth = transform_points(T_est, model_points), transform_points(T_true, model_points)
     out["adds_m"] = float(cKDTree(truth).query(moved)[0].mean())
     return out
@@ -116,7 +118,7 @@ def evaluate_object(outcome, acquired, name: str, cls: str, model_points: np.nda
                     axis: np.ndarray | None = None) -> dict:
     """The report entry of one posed object: ``object``, ``class``, ``found`` and, when found,
     ``T_world_object``, ``score`` and ``error`` (``rotation_deg``, ``translation_m``; with ``axis``, a
-    symmetric object's ``adds_m`` and ``axis_deg``) where the simulator knows the truth; when not found, the
+    symmetric object's: ``rotation_deg`` about that axis, see :func:`symmetric_pose_error`) where the simulator knows the truth; when not found, the
     best rejected hypothesis's ``best_rejected_score`` (None when none was verified)."""
     names = [o.name for o in acquired.truth.objects]
     truth = acquired.truth.object(name) if name in names else None

@@ -123,8 +123,11 @@ def format_report(report: dict) -> str:
         lines.append(f"{name} found: score {d['score']:.2f}, position [{T[0, 3]:.3f}, {T[1, 3]:.3f}, "
                      f"{T[2, 3]:.3f}] m")
         if "error" in d:
-            lines.append(f"  error against ground truth: rotation {d['error']['rotation_deg']:.2f} deg, "
-                         f"translation {d['error']['translation_m'] * 100:.2f} cm")
+            e = d["error"]
+            turn = (f" (of its symmetry axis; ADD-S {e['adds_m'] * 100:.2f} cm)" if "axis_deg" in e and "adds_m" in e
+                    else "")
+            lines.append(f"  error against ground truth: rotation {e['rotation_deg']:.2f} deg{turn}, "
+                         f"translation {e['translation_m'] * 100:.2f} cm")
     if report.get("classification", {}).get("accuracy") is not None:
         c = report["classification"]
         lines.append(f"classes: {100 * c['accuracy']:.0f} % of {c['segments']} segments right")
