@@ -27,9 +27,11 @@ def tally(reports: list[tuple[int, dict]]) -> dict[str, dict]:
     for seed, rep in reports:
         for d in rep["detections"]:
             name = d.get("object") or d.get("name")
-            st = out.setdefault(name, {"cases": 0, "found": 0, "within": 0, "wrong": 0, "bad": [], "worst": []})
+            st = out.setdefault(name, {"cases": 0, "found": 0, "within": 0, "wrong": 0, "bad": [], "worst": [],
+                                       "missed": []})
             st["cases"] += 1
             if not d.get("found", True) or "T_world_object" not in d:
+                st["missed"].append(seed)
                 continue
             st["found"] += 1
             e = d.get("error")
@@ -69,6 +71,7 @@ def run(quick: bool = False):
         worst = max(st["worst"], default=None)
         notes.append(f"{name}: {st['cases']} cases, found {st['found']}, within {TARGET_DEG:g} deg and "
                      f"{TARGET_M * 100:g} cm {st['within']}, wrong {st['wrong']} {st['bad'] or ''}"
+                     + (f"; not found on seeds {st['missed']}" if st["missed"] else "")
                      + (f"; largest rotation error {worst[0]:.2f} deg (seed {worst[2]}), largest translation "
                         f"{100 * max(w[1] for w in st['worst']):.2f} cm" if worst else ""))
     if judged:

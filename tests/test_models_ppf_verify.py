@@ -1,6 +1,8 @@
 """The verification defaults of PPFDetector: 180-degree flips, the ambiguity test, the occlusion-aware default."""
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import trimesh
@@ -57,7 +59,7 @@ def test_ambiguity_test_refuses_a_close_rival_at_the_same_place():
         found, rejected = det._unambiguous([best], None, 1, [Detection(rival, score, score, 5)])
         assert (found == [best]) is kept, (rival, score)
         if not kept:
-            assert rejected is best
+            assert rejected == dataclasses.replace(best, reason="ambiguous")
 
 
 def test_auto_verification_follows_the_viewpoint():

@@ -85,7 +85,8 @@ def test_best_rejected_when_nothing_passes(bunny):
     assert res.best_rejected.score < 1.0 and res.best_rejected.score == pytest.approx(found.score, abs=0.05)
     assert rotation_angle_deg(res.best_rejected.T_scene_model, T_BUN4_BUN0) < 5
     out = res.to_json()
-    assert set(out["best_rejected"]) == {"score", "T_scene_model"}
+    assert set(out["best_rejected"]) == {"score", "T_scene_model", "reason"}
+    assert out["best_rejected"]["reason"] == res.best_rejected.reason == "score"
     again = det.detect(scene, verify="plain")
     assert again.best_rejected is None and "best_rejected" not in again.to_json()
 
@@ -100,7 +101,8 @@ def test_cli_one_line_and_best_rejected_json(pcl, capsys):
     assert main(args + ["--json", "-"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["instances"] == []
-    assert set(out["best_rejected"]) == {"score", "T_scene_model"} and out["best_rejected"]["score"] < 1
+    assert set(out["best_rejected"]) == {"score", "T_scene_model", "reason"} and out["best_rejected"]["score"] < 1
+    assert out["best_rejected"]["reason"] == "score"
     assert main(args + ["--json", "-", "--verify", "auto"]) == 0
     assert json.loads(capsys.readouterr().out)["verification"] == "plain"
 
@@ -121,3 +123,19 @@ def test_cli_help_reads_the_settings_defaults(capsys):
         main(["train", "--help"])
     text = " ".join(capsys.readouterr().out.split())
     assert f"(default {ModelSettings().sampling_step:g})" in text and f"({ModelSettings().angle_bins})" in text
+
+
+@pytest.mark.parametrize("reason", ["", "score", "flip", "unpinned", "ambiguous"])
+def test_the_cli_line_names_why_the_best_hypothesis_was_refused(reason):
+    """Only a score below the minimum is cured by --min-score; the other refusals say which test refused."""
+    import types
+
+    from mks.cli.detect import no_instance_line
+    from mks.models.ppf.detector import REJECTIONS, Detection
+
+    best = Detection(np.eye(4), 0.87, 0.8, 3, reason=reason)
+    line = no_instance_line(types.SimpleNamespace(best_rejected=best), 0.5)
+    if reason in ("", "score"):
+        assert line == "no instance above 0.50; best 0.87 (--min-score to accept)"
+    else:
+        assert line == f"no instance above 0.50; best 0.87 rejected: {REJECTIONS[reason]}"

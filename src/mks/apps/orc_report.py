@@ -116,8 +116,9 @@ def format_report(report: dict) -> str:
     for d in report["detections"]:
         name = d.get("object", d.get("name"))
         if not d.get("found", True):
-            best = d.get("best_rejected_score")
-            lines.append(f"{name} not found" + (f" (best rejected score {best:.2f})" if best is not None else ""))
+            best, why = d.get("best_rejected_score"), d.get("reason")
+            lines.append(f"{name} not found" + (f" (best rejected score {best:.2f}" + (f": {why})" if why else ")")
+                                                if best is not None else ""))
             continue
         T = np.asarray(d["T_world_object"])
         lines.append(f"{name} found: score {d['score']:.2f}, position [{T[0, 3]:.3f}, {T[1, 3]:.3f}, "

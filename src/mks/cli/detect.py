@@ -71,7 +71,7 @@ def register(subparsers) -> None:
     de.add_argument("--json", metavar="OUT", default=None,
                     help='write {"instances": [{"T_scene_model", "score", "inlier_fraction"}, ...], "seconds": '
                          '{"train", "match", "refine"}} to OUT, or print it with "-"; when nothing passes, '
-                         '"best_rejected": {"score", "T_scene_model"}')
+                         '"best_rejected": {"score", "T_scene_model", "reason"}')
     de.add_argument("--force", action="store_true", help="overwrite the --json file if it exists")
     de.set_defaults(func=run_detect)
 
@@ -123,10 +123,15 @@ def run_train(args) -> int:
 
 def no_instance_line(result, min_score: float) -> str:
     """The one line printed when no instance passes ``min_score``."""
+    from mks.models.ppf.detector import REJECTIONS
+
     best = result.best_rejected
     if best is None:
         return f"no instance above {min_score:.2f}; no pose hypothesis could be verified"
-    return f"no instance above {min_score:.2f}; best {best.score:.2f} (--min-score to accept)"
+    reason = getattr(best, "reason", "") or "score"
+    if reason == "score":
+        return f"no instance above {min_score:.2f}; best {best.score:.2f} (--min-score to accept)"
+    return f"no instance above {min_score:.2f}; best {best.score:.2f} rejected: {REJECTIONS[reason]}"
 
 
 def _warn_scale(det, scene) -> None:

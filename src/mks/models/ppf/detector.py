@@ -183,6 +183,15 @@ class MatchSettings:
         need(0 <= self.min_flip_margin <= 1, "min_flip_margin", "in [0, 1]")
 
 
+#: Why a verified hypothesis is no instance: its score is below ``min_score``; a flip that is no symmetry fits
+#: within ``min_flip_margin`` (which way round the object lies is a guess); it keeps its score when slid along
+#: its axes (the pinning test, ``min_slide_drop``); a rival pose elsewhere scores within ``min_margin``.
+REJECTIONS = {"score": "score below the minimum",
+              "flip": "a flipped pose fits as closely, so which way round it lies is a guess",
+              "unpinned": "it keeps its score when slid along the scene (the pinning test)",
+              "ambiguous": "another pose scores within the ambiguity margin"}
+
+
 @dataclasses.dataclass(frozen=True)
 class Detection:
     """One detected instance.
@@ -207,6 +216,8 @@ class Detection:
     slide_drop : float, optional
         The pinning test's result (see :class:`MatchSettings` ``min_slide_drop``): the least drop of the score
         when the pose is slid along the model's axes; None when the test did not run.
+    reason : str
+        Why a rejected hypothesis was rejected (empty for an instance): one of :data:`REJECTIONS`.
     """
 
     T_scene_model: np.ndarray
@@ -216,12 +227,15 @@ class Detection:
     plain_score: float | None = None
     occlusion: dict | None = None
     slide_drop: float | None = None
+    reason: str = ""
 
     def to_json(self) -> dict:
         """``T_scene_model``, ``score``, ``inlier_fraction``; with occlusion-aware verification also
         ``plain_score`` and ``occlusion``."""
         out = {"T_scene_model": np.asarray(self.T_scene_model).tolist(), "score": self.score,
                "inlier_fraction": self.inlier_fraction}
+        if self.reason:
+            out["reason"] = self.reason
         if self.occlusion is not None:
             out["plain_score"] = self.plain_score
             out["occlusion"] = dict(self.occlusion)
@@ -261,7 +275,8 @@ class DetectionResult:
                "verification": self.verification}
         if self.best_rejected is not None and not self.instances:
             out["best_rejected"] = {"score": self.best_rejected.score,
-                                    "T_scene_model": np.asarray(self.best_rejected.T_scene_model).tolist()}
+                                    "T_scene_model": np.asarray(self.best_rejected.T_scene_model).tolist(),
+                                    "reason": self.best_rejected.reason or "score"}
         return out
 
 
@@ -479,7 +494,7 @@ class PPFDetector:
             found = [slid(d) for d in found]
             unpinned = [d for d in found if d.slide_drop < ms.min_slide_drop]
             if len(unpinned) == len(found):
-                return [], found[0]
+                return [], dataclasses.replace(found[0], reason="unpinned")
             found = [d for d in found if d.slide_drop >= ms.min_slide_drop]
         reported = found[:k_max]
         others = found[k_max:] + unpinned + ([rejected] if rejected is not None else []) + list(tried)
@@ -518,7 +533,7 @@ class PPFDetector:
         if kept:
             return kept, rejected
         # Nothing unambiguous: the best instance becomes the best rejected one.
-        return [], reported[0]
+        return [], dataclasses.replace(reported[0], reason="ambiguous")
 
     def _slider(self, cloud, vp, scorer: OcclusionScorer | None):
         """A function ``Detection -> Detection`` that fills ``slide_drop``: the score (mean of the plain and the
@@ -580,7 +595,7 @@ class PPFDetector:
         if not found:  # only the plain-rejected hypothesis was scored, to report it
             return [], scored[0]
         kept = [d for d in scored if d.score >= s_min]
-        best_rejected = next((d for d in scored if d.score < s_min), None)
+        best_rejected = next((dataclasses.replace(d, reason="score") for d in scored if d.score < s_min), None)
         return kept, best_rejected
 
     predict = detect
@@ -696,7 +711,8 @@ class PPFDetector:
         found = []
         # The best hypothesis that was verified and rejected: stage-1 scores stand for those not refined again.
         rejected = max(results, key=lambda r: r[1].score)
-        rejected = Detection(rejected[0], rejected[1].score, rejected[1].inlier_fraction, rejected[2])
+        rejected = Detection(rejected[0], rejected[1].score, rejected[1].inlier_fraction, rejected[2],
+                             reason="score")
         def visible(T):
             if vp is None:
                 return np.ones(len(model.points), bool)
@@ -740,7 +756,8 @@ class PPFDetector:
             if ver.score >= s_min and not guess:
                 found.append(Detection(T, ver.score, ver.inlier_fraction, v))
             elif ver.score > rejected.score:
-                rejected = Detection(T, ver.score, ver.inlier_fraction, v)
+                rejected = Detection(T, ver.score, ver.inlier_fraction, v,
+                                     reason="flip" if ver.score >= s_min else "score")
         found.sort(key=lambda d: -d.score)
         tried = [Detection(T, ver.score, ver.inlier_fraction, v) for T, ver, v in results]
         return found[:k_max], rejected, tried
