@@ -481,7 +481,8 @@ def ransac(points, kind: str = "plane", *, threshold: float = 0.01, normals: np.
         Needed for ``cylinder`` and for ``max_normal_angle``; taken from a frame that has them.
     max_normal_angle : float, optional
         Radians. Inliers must also have a normal within this angle of the model's (plane normal, sphere or
-        cylinder radial direction), sign-agnostic.
+        cylinder radial direction), sign-agnostic. For planes it also screens the samples: a plane is scored only
+        when the normals of at least two of its three points agree with it.
     max_iterations : int
         Upper bound on hypotheses.
     confidence : float
@@ -535,6 +536,13 @@ def ransac(points, kind: str = "plane", *, threshold: float = 0.01, normals: np.
         distinct = np.all(np.sort(idx, axis=1)[:, 1:] != np.sort(idx, axis=1)[:, :-1], axis=1)
         M, ok = spec.from_samples(pts[idx], None if nrm is None else nrm[idx], (lo_r, hi_r))
         ok &= distinct & finite_rows(M)
+        if spec is _Plane and max_normal_angle is not None:
+            # A plane that two of its own three points would not count as inliers (their normals disagree with
+            # it) is not scored: such samples mostly span two surfaces, and each would cost a pass over the
+            # cloud. An all-inlier sample always passes, so the adaptive count's guarantee is unchanged.
+            with np.errstate(invalid="ignore"):
+                agree = np.abs(np.einsum("bk,bjk->bj", M[:, :3], nrm[idx])) >= math.cos(max_normal_angle)
+            ok &= agree.sum(axis=1) >= 2
         it += b
         if not ok.any():
             continue
