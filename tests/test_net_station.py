@@ -447,3 +447,15 @@ def test_the_shared_memory_pool_copies_what_fits_and_hands_back_the_rest():
             ShmPool(bad)
     with pytest.raises(ConfigError, match="min_payload"):
         ShmPool(1 << 20, min_payload=0)
+
+
+def test_a_pool_larger_than_half_the_free_shared_memory_is_not_made(monkeypatch):
+    """A full tmpfs kills the writer (SIGBUS): with too little free in /dev/shm, payloads go as bytes and the
+    pool says why."""
+    import mks.net.shm as shm
+
+    monkeypatch.setattr(shm, "_shm_free_bytes", lambda: 3 << 20)
+    pool = shm.ShmPool(2 << 20, min_payload=1024)
+    payload = bytearray(100_000)
+    assert pool.wrap(payload) is payload and pool.copied == 1 and pool.shared == 0
+    assert "3 MiB free" in pool.unavailable and "--shm-mb" in pool.unavailable

@@ -6,9 +6,10 @@ reference: one copy into the buffer, none in the transport. A subscriber on anot
 has shared memory off, gets the bytes as usual (Zenoh copies the buffer out for that link), so a pool is safe to use
 whoever listens.
 
-The pool is a POSIX shared-memory segment in ``/dev/shm``, made on the first payload that uses it. A process killed
-with ``kill -9`` leaves its segment behind until the next Zenoh process on the host starts (Zenoh removes orphaned
-segments then).
+The pool is a POSIX shared-memory segment in ``/dev/shm``, made on the first payload that uses it, and only when
+``/dev/shm`` has twice the pool's size free (a container's ``/dev/shm`` is often 64 MiB; a write past a full tmpfs
+kills the process). A process killed with ``kill -9`` leaves its segment behind until the next Zenoh process on the
+host starts (Zenoh removes orphaned segments then).
 """
 from __future__ import annotations
 
@@ -18,6 +19,9 @@ from mks.errors import ConfigError
 
 #: Default size of a station's shared-memory pool, bytes (a dozen 300k-point frames of x y z intensity).
 DEFAULT_SHM_POOL = 64 * 2**20
+
+#: Where POSIX shared memory lives on Linux.
+SHM_DIR = "/dev/shm"
 
 #: Payloads smaller than this are put as bytes: the copy they would save costs less than a pool allocation.
 SHM_MIN_PAYLOAD = 64 * 2**10
@@ -67,6 +71,13 @@ class ShmPool:
         import zenoh
 
         if self._provider is None:
+            free = _shm_free_bytes()
+            if free is not None and free < 2 * self.size:
+                # Touching a tmpfs page past its size limit kills the process (SIGBUS): leave room to spare.
+                self.unavailable = (f"{free / 2**20:.0f} MiB free in {SHM_DIR}, less than twice the pool "
+                                    f"({self.size / 2**20:.0f} MiB): a smaller pool (--shm-mb) would fit")
+                self.copied += 1
+                return payload
             try:
                 self._provider = zenoh.shm.ShmProvider.default_backend(self.size)
             except Exception as exc:  # no /dev/shm, or a build without shared memory
@@ -85,3 +96,14 @@ class ShmPool:
 
 def _whole(value, least: int) -> bool:
     return isinstance(value, numbers.Integral) and not isinstance(value, bool) and value >= least
+
+
+def _shm_free_bytes() -> int | None:
+    """Free bytes in :data:`SHM_DIR` (None where it cannot be told: another OS)."""
+    import os
+
+    try:
+        st = os.statvfs(SHM_DIR)
+    except (OSError, AttributeError):
+        return None
+    return st.f_bavail * st.f_frsize

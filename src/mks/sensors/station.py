@@ -342,6 +342,7 @@ class _Sender:
         self._publisher = publisher
         self._log = log
         self.shm = shm or ShmPool(0)
+        self._shm_told = False
         self._queue: queue.Queue = queue.Queue(maxsize=1)
         self._spares: list[bytearray] = []
         self._failed = ""
@@ -370,7 +371,12 @@ class _Sender:
                 return
             payload, attachment = item
             try:
-                self._publisher.put(self.shm.wrap(payload), attachment=attachment)
+                data = self.shm.wrap(payload)
+                if self.shm.size and self.shm.unavailable and not self._shm_told:
+                    self._shm_told = True
+                    self._log(f"{self._publisher.key_expr}: frames go as bytes, not through shared memory: "
+                              f"{self.shm.unavailable}")
+                self._publisher.put(data, attachment=attachment)
             except Exception as exc:  # a session closing under the sender: say so once, keep draining
                 if not self._failed:
                     self._log(f"put on {self._publisher.key_expr} failed: {exc}")
