@@ -224,3 +224,35 @@ def test_bad_input(rng):
     with pytest.raises(InputError, match="radius limits"):
         fit_sphere(pts, radius_limits=(0.0, 0.1), threshold=0.005, max_iterations=200)
     assert abs(fit_sphere(pts, radius_limits=(0.2, 0.4)).model[3] - 0.3) < 1e-3
+
+
+def _unit_rows(v):
+    return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+@given(seed=st.integers(0, 2**16), n=st.integers(1, 300), with_normals=st.booleans(),
+       angle=st.floats(0.0, 1.5), nan_every=st.integers(0, 7))
+@settings(max_examples=60, deadline=None)
+def test_plane_inlier_pass_matches_numpy(seed, n, with_normals, angle, nan_every):
+    """The compiled inlier pass against numpy's residuals and normal angles (oracle), NaN normals included."""
+    from mks.geometry.ransac import _inlier_mask, _Plane
+
+    rng = np.random.default_rng(seed)
+    pts = rng.normal(scale=0.05, size=(n, 3))
+    nrm = _unit_rows(rng.normal(size=(n, 3)))
+    if nan_every:
+        nrm[::nan_every] = np.nan
+    m = np.r_[_unit_rows(rng.normal(size=(1, 3)))[0], rng.normal(scale=0.02)]
+    t = 0.03
+    inl, cost = _inlier_mask(_Plane, m, pts, nrm if with_normals else None, t, angle if with_normals else None)
+    r = np.abs(pts @ m[:3] + m[3])
+    want = r <= t
+    if with_normals:
+        with np.errstate(invalid="ignore"):
+            ang = np.arccos(np.clip(np.abs(nrm @ m[:3]), 0.0, 1.0))
+        near = np.abs(np.abs(nrm @ m[:3]) - np.cos(angle)) < 1e-12  # either answer is right at the boundary
+        want &= ang <= angle
+        inl, want = inl[~near], want[~near]
+    assert np.array_equal(inl, want)
+    if not with_normals:
+        assert cost == pytest.approx(np.where(want, r * r, t * t).sum(), rel=1e-12)

@@ -441,8 +441,32 @@ def _plane_costs(pts, M, t, nrm, cos_min, use_normals, bound, threads=1):  # pra
     return cost
 
 
+@numba.njit(cache=True, parallel=True)
+def _plane_inliers(pts, model, t, nrm, cos_min, use_normals):  # pragma: no cover - compiled
+    """Inlier mask and per-point MSAC cost of one plane, in one parallel pass (the residual and normal tests of
+    :func:`_plane_costs`)."""
+    n = pts.shape[0]
+    inl = np.empty(n, np.bool_)
+    cost = np.empty(n)
+    a, b, c, d = model[0], model[1], model[2], model[3]
+    t2 = t * t
+    for j in numba.prange(n):
+        r = abs(a * pts[j, 0] + b * pts[j, 1] + c * pts[j, 2] + d)
+        ok = r <= t
+        if use_normals:
+            ok = ok and abs(a * nrm[j, 0] + b * nrm[j, 1] + c * nrm[j, 2]) >= cos_min
+        inl[j] = ok
+        cost[j] = r * r if ok else t2
+    return inl, cost
+
+
 def _inlier_mask(spec, model, pts, nrm, threshold, max_angle):
     """Inlier mask (N,) and MSAC cost of one model."""
+    if spec is _Plane:
+        cos_min = math.cos(max_angle) if max_angle is not None else 0.0
+        inl, cost = _plane_inliers(pts, np.ascontiguousarray(model, dtype=np.float64), float(threshold),
+                                   nrm if nrm is not None else pts[:1], cos_min, max_angle is not None)
+        return inl, float(cost.sum())
     r = spec.residuals(model[None], pts)[0]
     inl = r <= threshold
     if max_angle is not None:
