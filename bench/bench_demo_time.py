@@ -35,13 +35,15 @@ def _demo(out: Path, models: Path, seed: int) -> tuple[float, float, dict]:
 def run(quick: bool):
     rows: list[Measurement] = []
     notes = [f"threads: numba {os.environ.get('NUMBA_NUM_THREADS', 'default')} on {os.cpu_count()} cores",
-             "what limits the cached run (target <= 8 s): the stages below sum to about 7 s and the rest (about "
-             "2.5 s) is the process start and imports (scikit-learn, numba's cached kernels, trimesh, matplotlib); "
-             "of the stages, segmentation (plane RANSAC and clustering of the fused cloud, about 2.2 s), acquisition "
-             "(ray casting both sensors, about 1.5 s), the picture (matplotlib, about 1.2 s) and detection (PPF of "
-             "drill, valve and nozzle plus the door, about 1 s) dominate. What would get there: the picture written "
-             "after report.json from a lighter renderer, the work-space crop before plane segmentation, and the "
-             "scikit-learn import replaced by the linear SVM's decision function evaluated with numpy."]
+             "what limits the cached run (target <= 8 s; python -m bench demo_time --profile, in process with "
+             "imports done: 6.4 s): the kernel's acquisition 3.2 s (ray casting both simulated sensors 1.25 s; "
+             "the tabletop segmentation 1.6 s: normals 0.5 s, RANSAC planes 0.3 s since samples are screened by "
+             "their normals, clustering and joining 0.55 s), PPF detection of drill, valve and nozzle 1.5 s, the "
+             "picture 1.3 s (matplotlib drawing and PNG encoding), the door 0.3 s; outside run_demo, the imports "
+             "take about 2.9 s (scikit-learn with skops 1.4 s for the classifier, mks's numba modules 1.0 s, "
+             "matplotlib 0.4 s). What would get there: the picture drawn without matplotlib (about 1.7 s with its "
+             "import) and the linear SVM's decision function evaluated with numpy from arrays cached beside the "
+             "skops file (about 1.4 s of imports)."]
     with tempfile.TemporaryDirectory(prefix="mks-demo-time-") as tmp:
         tmp = Path(tmp)
         models = tmp / "models"
