@@ -1,6 +1,7 @@
 """``python -m bench NAME [--quick] [--no-record] [--profile]``: run a benchmark and its peers, print and record
 medians; ``--profile`` instead profiles one case (the module's ``profile_case()``, else a quick run) with
-cProfile and writes the summary to ``bench/profiles/NAME.txt``."""
+cProfile and writes the summary to ``bench/profiles/NAME.txt``. ``python -m bench all`` runs every benchmark in
+turn, one after the other in fresh processes, so that every section of ``bench/RESULTS.md`` comes from one run."""
 from __future__ import annotations
 
 import argparse
@@ -22,7 +23,7 @@ def available() -> list[str]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m bench", description=__doc__)
-    parser.add_argument("name", nargs="?", help="benchmark to run; omit to list them")
+    parser.add_argument("name", nargs="?", help="benchmark to run, or all; omit to list them")
     parser.add_argument("--quick", action="store_true", help="small inputs, for a smoke test")
     parser.add_argument("--no-record", action="store_true", help="do not append to bench/RESULTS.md")
     parser.add_argument("--profile", action="store_true",
@@ -32,6 +33,8 @@ def main(argv: list[str] | None = None) -> int:
     if not args.name:
         print("\n".join(names))
         return 0
+    if args.name == "all":
+        return run_all(names, args)
     if args.name not in names:
         print(f"bench: unknown benchmark {args.name!r}; available: {', '.join(names)}", file=sys.stderr)
         return 2
@@ -48,6 +51,31 @@ def main(argv: list[str] | None = None) -> int:
     for n in notes:
         print(f"note: {n}")
     return 0
+
+
+def run_all(names: list[str], args) -> int:
+    """Each benchmark in its own process (no benchmark inherits another's threads, caches or memory), in order;
+    returns 1 if any failed, after running the rest."""
+    import datetime
+    import os
+    import subprocess
+    import time
+
+    env = {**os.environ, "MKS_BENCH_ALL": datetime.datetime.now().strftime("%Y-%m-%d %H:%M")}
+    flags = [f for f, on in (("--quick", args.quick), ("--no-record", args.no_record), ("--profile", args.profile))
+             if on]
+    failed, took = [], []
+    for name in names:
+        t0 = time.perf_counter()
+        code = subprocess.call([sys.executable, "-m", "bench", name, *flags], cwd=Path(__file__).parent.parent,
+                               env=env)
+        took.append(f"{name} {time.perf_counter() - t0:.0f} s")
+        if code:
+            failed.append(name)
+    print("bench all: " + ", ".join(took))
+    if failed:
+        print(f"bench all: failed: {', '.join(failed)}", file=sys.stderr)
+    return 1 if failed else 0
 
 
 def profile(name: str, module, *, quick: bool = False, top: int = 30) -> str:

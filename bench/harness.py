@@ -129,8 +129,9 @@ def _revision() -> str:
 
 
 HEADER = ("# Benchmark results\n\nThe latest run of each benchmark, one section each, written by "
-          "`python -m bench NAME` (a new run replaces its benchmark's section; git keeps the history). Medians "
-          "of repeated runs in one process, peers in the same run.\n")
+          "`python -m bench NAME` or, every benchmark in one run, `python -m bench all` (a new run replaces its "
+          "benchmark's section; git keeps the history). Medians of repeated runs in one process, peers in the "
+          "same run.\n")
 
 
 def split_sections(text: str) -> tuple[str, list[tuple[str, str]]]:
@@ -185,6 +186,8 @@ def record(name: str, rows: list[Measurement], *, command: str, notes: list[str]
     rev = _revision()
     section = [f"## {name} — {stamp}", "", f"- machine: {machine()}", f"- threads: {threads()}",
                f"- revision: {rev or 'unknown'}", f"- command: `{command}`"]
+    if os.environ.get("MKS_BENCH_ALL"):
+        section.append(f"- run: part of `python -m bench all`, started {os.environ['MKS_BENCH_ALL']}")
     section += [f"- {n}" for n in notes]
     section += ["", table, ""]
     text = path.read_text() if path.exists() else HEADER
