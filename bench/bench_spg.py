@@ -77,7 +77,13 @@ ANALYSIS = [
     "or under 1.0 x by CPU, the small T is about 1.2 x: there the tree's bound prunes as well as the grid and "
     "the rest is the union assembly (a transpose, sorted merges, the permutation back to input numbering with "
     "the distances), which a raw k-NN does not do: 1.0 x needs that assembly fused into the scan too (each row's "
-    "reversed set gathered from the neighbouring cells instead of a global transpose and permutation).",
+    "reversed set gathered from the neighbouring cells instead of a global transpose and permutation). "
+    "Wall times on 2 threads move between quiet runs by more than these margins: at 100k, T = inf, pykdtree took "
+    "223 ms in one run and 152 ms in the next (mks 229 ms and 188 ms), so that row is met or missed by the run, "
+    "while the finite-T and 1M rows came in at 0.84-0.98 x. The profile (python -m bench spg --profile, 100k, T ="
+    " inf, 0.165 s in process) gives the grid scan 58 %, the permutation back to input numbering 10 %, the "
+    "union's degree and fill passes 9 %, the edge distances 6 %, the rest 17 %: under 1.0 x of pykdtree on every "
+    "run needs the permutation and union fused into the scan, as above.",
     "target peak memory <= 1.2 x the raw k-NN result arrays: the out-sets are one (N, m) int32 buffer compacted "
     "once, the union and permutation run in place where they can (numbers below; the grid's and numba's "
     "temporaries are allocated by numba and not traced, like the trees' C memory).",
