@@ -10,8 +10,9 @@ Cases:
 - the rubble scene (``load_scene("rubble", seed=s)``) for the stairs model.
 
 For every case the measured detectors run with ``min_score=0``, up to 5 instances and the ambiguity and pinning
-tests off, so that the wrong hypotheses are seen too; ``shipped`` is ``PPFDetector()`` with every default and one
-instance, what a user gets. A pose is *right* when its rotation error is at most 10 degrees, its centroid error at
+tests off, so that the wrong hypotheses are seen too; ``shipped`` is what a user gets, with one instance:
+``PPFDetector()`` with every default, or for the hose nozzle the demo's settings for it (a wider flip margin,
+``mks.apps.orc_models.DETECTOR_SETTINGS``). A pose is *right* when its rotation error is at most 10 degrees, its centroid error at
 most 2 cm and its ADD-S (mean distance of the moved model to the true one, nearest points) at most 0.1 of the
 diameter; it is *within target* at 5 degrees and 1 cm. The hose nozzle is a body of revolution about its x axis
 (only its thin bail handle breaks that), so its rotation error is the angle between the estimated and the true x
@@ -100,18 +101,18 @@ def _verify_modes() -> list[str]:
     return ["plain", "auto"] if "verify" in inspect.signature(PPFDetector.detect).parameters else ["default"]
 
 
-def _detectors(model_source):
+def _detectors(model_source, name: str = ""):
     """Fitted detectors on one model: {method: (detector, detect kwargs)}. The measured ones have the ambiguity
-    test off (``min_margin=0``) so that every hypothesis is seen; ``shipped`` is ``PPFDetector()`` as is."""
+    and pinning tests off so that every hypothesis is seen; ``shipped`` is what a user gets: ``PPFDetector()`` as
+    is, or for a DRC object its settings in the demo (``mks.apps.orc_models.DETECTOR_SETTINGS``)."""
+    from mks.apps.orc_models import object_detector
     from mks.models.local import CGDetector
-    from mks.models.ppf import MatchSettings, PPFDetector
 
-    raw = MatchSettings(min_margin=0.0, min_slide_drop=0.0)
-    ppf = PPFDetector(match_settings=raw).fit(model_source)
+    ppf = object_detector(name, model_source, min_margin=0.0, min_slide_drop=0.0)
     out = {f"ppf:{m}": (ppf, {} if m == "default" else {"verify": m}) for m in _verify_modes()}
     if _WITH_CG:
         out["cg"] = (CGDetector().fit(model_source), {})
-    out["shipped"] = (PPFDetector(model_settings=ppf.model_settings).fit(ppf.model_), {})
+    out["shipped"] = (object_detector(name, ppf.model_), {})
     return out
 
 
@@ -165,7 +166,7 @@ def sim_cases(seeds, out: list, seconds: dict) -> None:
     from mks.sim import RGBDCamera, load_scene, look_at
     from mks.sim.objects import library_mesh
 
-    dets = {k: _detectors(library_mesh(lib, **params)) for k, (lib, params, _) in SIM_OBJECTS.items()}
+    dets = {k: _detectors(library_mesh(lib, **params), k) for k, (lib, params, _) in SIM_OBJECTS.items()}
     for seed in seeds:
         scene = load_scene("drc", seed=seed)
         frame = RGBDCamera().capture(scene, look_at(scene.view["eye"], scene.view["target"]), seed=seed)
@@ -361,8 +362,8 @@ def run(quick: bool, *, seeds: range | None = None, with_cg: bool = True):
     notes = [f"load average at start: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (shared machine)",
              f"right: within {RIGHT_DEG:.0f} deg, {100 * RIGHT_M:.0f} cm and ADD-S <= {RIGHT_ADDS} diameter (nozzle: "
              "the angle of its x axis, directed); on target: 5 deg and 1 cm; measured methods with min_score=0, up "
-             "to 5 instances and the ambiguity and pinning tests off; 'shipped' is PPFDetector() with every default, "
-             "one instance"]
+             "to 5 instances and the ambiguity and pinning tests off; 'shipped' is PPFDetector() with every default "
+             "(the nozzle: min_flip_margin=0.03, mks.apps.orc_models.DETECTOR_SETTINGS), one instance"]
     hyps: list[Hypothesis] = []
     seconds: dict[str, list[float]] = {}
     t0 = time.perf_counter()
@@ -389,7 +390,7 @@ def run(quick: bool, *, seeds: range | None = None, with_cg: bool = True):
     if shipped:
         found = [h for h in shipped if h.rank == 0]
         wrong = [h for h in found if not h.right]
-        notes.append(f"shipped PPFDetector(): {len(shipped)} cases, found {len(found)} "
+        notes.append(f"shipped detectors: {len(shipped)} cases, found {len(found)} "
                      f"({len(found) - len(wrong)} right, {len(wrong)} WRONG"
                      + (": " + ", ".join(f"{h.case} {h.score:.2f} {h.rotation_deg:.0f} deg {h.translation_m:.3f} m"
                                           for h in wrong) if wrong else "") + ")")

@@ -30,8 +30,8 @@ from mks.apps.orc_detect import DetectOutcome, detect_object, detect_target
 from mks.apps.orc_door import door_entries
 from mks.apps.orc_evaluate import (classification_accuracy, describe_segments, evaluate_detections,
                                    evaluate_object, pose_error)
-from mks.apps.orc_models import POSED_OBJECTS, TRAINING_OBJECTS, prepare_models, prepare_object_models, \
-    train_shape_classifier
+from mks.apps.orc_models import POSED_OBJECTS, TRAINING_OBJECTS, object_detector, prepare_models, \
+    prepare_object_models, train_shape_classifier
 from mks.apps.orc_report import build_report, format_report, render, write_report
 from mks.errors import ConfigError, InputError
 from mks.frame import Frame
@@ -223,7 +223,7 @@ def run_demo(out_dir: str | os.PathLike = "mks-demo", settings: DemoSettings | N
             if name == "door":
                 continue
             cls = POSED_OBJECTS[name][0]
-            got = detect_object(PPFDetector().fit(others[name]), acquired, segments, s, cls=cls,
+            got = detect_object(object_detector(name, others[name]), acquired, segments, s, cls=cls,
                                 min_coverage=s.min_cluster_coverage)
             posed.append((name, cls, got))
             for k in outcome.seconds:

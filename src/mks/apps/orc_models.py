@@ -29,7 +29,16 @@ POSED_OBJECTS = {
     "door": ("door", "door", {"width": 0.9, "height": 2.0}),
 }
 
-__all__ = ["POSED_OBJECTS", "TRAINING_OBJECTS", "TrainingViews", "prepare_models", "prepare_object_models",
+#: PPF settings of a posed object where the defaults are not the safest measured: ``{"model": ModelSettings
+#: fields, "match": MatchSettings fields}``. The hose nozzle's two ends differ by less than the inlier distance at
+#: the default sampling step, so which way round it lies is often a guess: with the default flip margin (0.015) the
+#: shipped detector turned it end to end on seeds 50 and 85 of the DRC scene and laid it on a bottle on seed 95;
+#: with 0.03, no wrong pose over seeds 0-99 (54 of 100 within 5 deg and 1 cm, against 58 with 3 wrong).
+DETECTOR_SETTINGS = {
+    "nozzle": {"match": {"min_flip_margin": 0.03}},
+}
+
+__all__ = ["DETECTOR_SETTINGS", "POSED_OBJECTS", "TRAINING_OBJECTS", "object_detector", "object_model_settings", "TrainingViews", "prepare_models", "prepare_object_models",
            "train_shape_classifier", "training_segments"]
 
 
@@ -187,6 +196,24 @@ def prepare_models(folder: Path, settings) -> tuple[Path, Path]:
     return shapes, target
 
 
+def object_model_settings(name: str):
+    """The :class:`~mks.models.ppf.ModelSettings` a posed object's PPF model is trained with."""
+    from mks.models.ppf import ModelSettings
+
+    return ModelSettings(**DETECTOR_SETTINGS.get(name, {}).get("model", {}))
+
+
+def object_detector(name: str, model, **match):
+    """A :class:`~mks.models.ppf.PPFDetector` fitted on ``model`` with the settings of posed object ``name``
+    (:data:`DETECTOR_SETTINGS`; the defaults for any other name); ``match`` overrides
+    :class:`~mks.models.ppf.MatchSettings` fields."""
+    from mks.models.ppf import MatchSettings, PPFDetector
+
+    fields = {**DETECTOR_SETTINGS.get(name, {}).get("match", {}), **match}
+    return PPFDetector(model_settings=object_model_settings(name),
+                       match_settings=MatchSettings(**fields)).fit(model)
+
+
 def prepare_object_models(folder: Path, names) -> dict:
     """Train (or reuse) the PPF models of the :data:`POSED_OBJECTS` named in ``names``, in ``folder``.
 
@@ -201,12 +228,13 @@ def prepare_object_models(folder: Path, names) -> dict:
 
     folder.mkdir(parents=True, exist_ok=True)
     wanted = {n: POSED_OBJECTS[n] for n in names}
-    key = hashlib.sha256(json.dumps({"objects": repr(sorted(wanted.items())), "version": __version__}).encode()
-                         ).hexdigest()[:16]
+    key = hashlib.sha256(json.dumps({"objects": repr(sorted(wanted.items())), "version": __version__,
+                                     "settings": [repr(object_model_settings(n)) for n in sorted(wanted)]}
+                                    ).encode()).hexdigest()[:16]
     stamp = folder / "objects.key"
     paths = {n: folder / f"{n}.ppf.npz" for n in wanted}
     if not (stamp.exists() and stamp.read_text().strip() == key and all(p.exists() for p in paths.values())):
         for n, (_, lib, params) in wanted.items():
-            PPFModel.from_mesh(library_mesh(lib, **params)).save(paths[n])
+            PPFModel.from_mesh(library_mesh(lib, **params), settings=object_model_settings(n)).save(paths[n])
         stamp.write_text(key + "\n")
     return paths
