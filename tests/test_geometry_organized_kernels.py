@@ -12,7 +12,6 @@ from hypothesis import strategies as st
 from scipy import ndimage
 
 from _organized_scene import tabletop
-from mks.geometry import _normals_kernels as nk
 from mks.geometry import _organized_kernels as ok
 from mks.geometry.normals import eig_sym3, estimate_normals, organized_covariances, organized_normals
 from mks.geometry.organized import (EuclideanComparator, OrganizedView, PlaneComparator, comparator_graph,
@@ -70,8 +69,9 @@ def test_integral_moments_match_cumulative_sums(seed, nblocks):
     ref = np.zeros((h + 1, w + 1, 10))
     ref[1:, 1:] = ch.cumsum(axis=0).cumsum(axis=1)
     np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-12)
-    if nblocks == 1:  # one block: the two-pass kernel's order of additions
-        assert np.array_equal(got, nk.integral_image(img, valid, centre))
+    if nblocks == 1:  # one block: row prefix sums, then column prefix sums, in order
+        ref[1:, 1:] = ch.cumsum(axis=1).cumsum(axis=0)
+        assert np.array_equal(got, ref)
 
 
 def test_organized_normals_equal_covariances_then_eigen_solver():

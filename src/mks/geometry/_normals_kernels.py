@@ -1,4 +1,5 @@
-"""Numba kernels of normal estimation: integral-image window covariances and the closed-form 3x3 eigen solver.
+"""Numba kernels of normal estimation: window covariances from an integral image (built by
+:func:`mks.geometry._organized_kernels.integral_moments`) and the closed-form 3x3 eigen solver.
 
 Both are per-pixel / per-point work, so they run with ``parallel=True`` over rows (numba's thread count, set by
 ``NUMBA_NUM_THREADS`` or :func:`numba.set_num_threads`). All arithmetic is float64: the window sums of squares
@@ -11,50 +12,6 @@ import math
 import numba
 import numpy as np
 from numba import prange
-
-#: Channels of the integral image, per pixel: count, x, y, z, xx, xy, xz, yy, yz, zz.
-_NCH = 10
-
-
-@numba.njit(parallel=True, cache=True)
-def integral_image(img, valid, centre):  # pragma: no cover - compiled
-    """Zero-padded integral image, pixel-major (H + 1, W + 1, 10), of the moments of the valid pixels.
-
-    ``img`` (H, W, 3) float64, ``valid`` (H, W) bool, ``centre`` (3,): subtracted first so that the sums of
-    products keep their precision. Pixel-major, so that one window corner is one cache line of 10 channels.
-    """
-    h, w = valid.shape
-    out = np.zeros((h + 1, w + 1, _NCH))
-    for i in prange(h):  # row prefix sums
-        acc = np.zeros(_NCH)
-        for j in range(w):
-            if valid[i, j]:
-                x = img[i, j, 0] - centre[0]
-                y = img[i, j, 1] - centre[1]
-                z = img[i, j, 2] - centre[2]
-                acc[0] += 1.0
-                acc[1] += x
-                acc[2] += y
-                acc[3] += z
-                acc[4] += x * x
-                acc[5] += x * y
-                acc[6] += x * z
-                acc[7] += y * y
-                acc[8] += y * z
-                acc[9] += z * z
-            for c in range(_NCH):
-                out[i + 1, j + 1, c] = acc[c]
-    width = (w + 1) * _NCH
-    flat = out.reshape((h + 1, width))
-    nblk = 64
-    step = (width + nblk - 1) // nblk
-    for b in prange(nblk):  # column prefix sums, in contiguous column blocks
-        lo = b * step
-        hi = min(width, lo + step)
-        for i in range(2, h + 1):
-            for t in range(lo, hi):
-                flat[i, t] += flat[i - 1, t]
-    return out
 
 
 @numba.njit(parallel=True, cache=True)

@@ -491,7 +491,7 @@ def label_boxes(lab, k, margin):  # pragma: no cover - compiled
 @numba.njit(parallel=True, cache=True)
 def integral_moments(img, valid, centre, nblocks):  # pragma: no cover - compiled
     """Zero-padded integral image (H + 1, W + 1, 10) of the moments ``1, x, y, z, xx, xy, xz, yy, yz, zz`` of the
-    valid pixels about ``centre`` (the layout of ``mks.geometry._normals_kernels.integral_image``).
+    valid pixels about ``centre`` (pixel-major: one window corner is one cache line of 10 channels).
 
     Row blocks in parallel, each summed in one pass (row prefix plus the row above, in the block); then each block
     but the first gets the column totals of the blocks above it: one write of the image and one update of the

@@ -333,7 +333,8 @@ def organized_covariances(xyz_image: np.ndarray, *, origin=(0.0, 0.0, 0.0), wind
     valid, rng, centre = _kern.organized_prepare(img, np.asarray(origin, dtype=np.float64).reshape(3))
     if not valid.any():
         return np.full((h * w, 6), np.nan)
-    integral = _kern.integral_image(img, valid, centre)
+    # One row block: the two-pass order of additions, so these sums equal a row-then-column cumulative sum.
+    integral = _okern.integral_moments(img, valid, centre, 1)
     r = organized_window_sizes(rng, window=window,
                                reference_depth=reference_depth, max_window=max_window,
                                depth_dependent=depth_dependent, max_depth_change=max_depth_change)
