@@ -13,6 +13,8 @@ import numba
 import numpy as np
 from numba import prange
 
+from mks.spatial._gridknn import covariance_into
+
 
 @numba.njit(parallel=True, cache=True)
 def window_covariances(integral, r, valid, min_valid):  # pragma: no cover - compiled
@@ -153,38 +155,10 @@ def eig_sym3(cov6):  # pragma: no cover - compiled
 @numba.njit(parallel=True, cache=True)
 def gather_cov(pts, idx, n_valid):  # pragma: no cover - compiled
     """Covariance entries of the rows ``pts[idx[i]]`` (entries >= n_valid or < 0 are absent), in parallel."""
-    m, k = idx.shape
+    m = idx.shape[0]
     out = np.empty((m, 6))
     for i in prange(m):
-        c = 0
-        sx = sy = sz = 0.0
-        sxx = sxy = sxz = syy = syz = szz = 0.0
-        for t in range(k):
-            j = idx[i, t]
-            if j >= n_valid or j < 0:
-                continue
-            x, y, z = pts[j, 0], pts[j, 1], pts[j, 2]
-            c += 1
-            sx += x
-            sy += y
-            sz += z
-            sxx += x * x
-            sxy += x * y
-            sxz += x * z
-            syy += y * y
-            syz += y * z
-            szz += z * z
-        if c < 3:
-            for e in range(6):
-                out[i, e] = np.nan
-            continue
-        mx, my, mz = sx / c, sy / c, sz / c
-        out[i, 0] = sxx / c - mx * mx
-        out[i, 1] = sxy / c - mx * my
-        out[i, 2] = sxz / c - mx * mz
-        out[i, 3] = syy / c - my * my
-        out[i, 4] = syz / c - my * mz
-        out[i, 5] = szz / c - mz * mz
+        covariance_into(pts, idx[i], n_valid, out, i)
     return out
 
 

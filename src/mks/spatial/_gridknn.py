@@ -481,6 +481,46 @@ def _knn_kernel(pts, cstart, ccoord, tkeys, tvals, shift, lo, h, dims, eps, offs
     return D2, I, ok
 
 
+@njit(cache=True, inline="always")
+def covariance_into(pts, ids, n_valid, out, o):  # pragma: no cover - compiled
+    """``out[o]`` = the covariance (xx xy xz yy yz zz) of the rows ``pts[ids]``, the ids below 0 or from
+    ``n_valid`` on left out; NaN with fewer than 3. Shared by the grid k-NN normals and
+    :func:`mks.geometry._normals_kernels.gather_cov`, so both sum in one order."""
+    cnt = 0
+    sx = sy = sz = 0.0
+    sxx = sxy = sxz = syy = syz = szz = 0.0
+    for t in range(ids.shape[0]):
+        j = ids[t]
+        if j < 0 or j >= n_valid:
+            continue
+        x = pts[j, 0]
+        y = pts[j, 1]
+        z = pts[j, 2]
+        cnt += 1
+        sx += x
+        sy += y
+        sz += z
+        sxx += x * x
+        sxy += x * y
+        sxz += x * z
+        syy += y * y
+        syz += y * z
+        szz += z * z
+    if cnt < 3:
+        for e in range(6):
+            out[o, e] = np.nan
+        return
+    mx = sx / cnt
+    my = sy / cnt
+    mz = sz / cnt
+    out[o, 0] = sxx / cnt - mx * mx
+    out[o, 1] = sxy / cnt - mx * my
+    out[o, 2] = sxz / cnt - mx * mz
+    out[o, 3] = syy / cnt - my * my
+    out[o, 4] = syz / cnt - my * mz
+    out[o, 5] = szz / cnt - mz * mz
+
+
 @njit(parallel=True, cache=True)
 def _cov_kernel(pts, cstart, ccoord, tkeys, tvals, shift, lo, h, dims, eps, offs, k, max_ring, order, out):
     """Covariance (xx xy xz yy yz zz) of the k nearest points (itself included) of every point, written to
@@ -502,40 +542,7 @@ def _cov_kernel(pts, cstart, ccoord, tkeys, tvals, shift, lo, h, dims, eps, offs
                 if R < 0:
                     ok[q] = False
                     continue
-                cnt = 0
-                sx = sy = sz = 0.0
-                sxx = sxy = sxz = syy = syz = szz = 0.0
-                for t in range(k):
-                    j = bi[t]
-                    if j < 0:
-                        continue
-                    x = pts[j, 0]
-                    y = pts[j, 1]
-                    z = pts[j, 2]
-                    cnt += 1
-                    sx += x
-                    sy += y
-                    sz += z
-                    sxx += x * x
-                    sxy += x * y
-                    sxz += x * z
-                    syy += y * y
-                    syz += y * z
-                    szz += z * z
-                o = order[q]
-                if cnt < 3:
-                    for e in range(6):
-                        out[o, e] = np.nan
-                    continue
-                mx = sx / cnt
-                my = sy / cnt
-                mz = sz / cnt
-                out[o, 0] = sxx / cnt - mx * mx
-                out[o, 1] = sxy / cnt - mx * my
-                out[o, 2] = sxz / cnt - mx * mz
-                out[o, 3] = syy / cnt - my * my
-                out[o, 4] = syz / cnt - my * mz
-                out[o, 5] = szz / cnt - mz * mz
+                covariance_into(pts, bi, pts.shape[0], out, order[q])
     return ok
 
 
