@@ -217,23 +217,9 @@ def _reach2(r_h):
 
 
 @njit(inline="always")
-def _scan_cell(Q, q, qid, cell, tab, gids, gX, gS, T, bd, bi, n, cap):
-    s = _slot(tab, cell)
-    if s >= 0:
-        dim = cell.shape[0]
-        for e in range(tab[s, dim], tab[s, dim] + tab[s, dim + 1]):
-            if gS[e] > DEAD:
-                j = gids[e]
-                if j != qid:
-                    d = _dist(gX, e, Q, q)
-                    if d <= T:
-                        n = _push(bd, bi, n, cap, d, j)
-    return n
-
-
-@njit(inline="always")
-def _scan_all(Q, q, qid, gids, gX, gS, T, bd, bi, n, cap):
-    for e in range(gids.shape[0]):
+def _scan_range(Q, q, qid, lo, hi, gids, gX, gS, T, bd, bi, n, cap):
+    """Push the live entries ``lo:hi`` of a grid's storage within T of ``Q[q]`` (other than ``qid``)."""
+    for e in range(lo, hi):
         if gS[e] > DEAD:
             j = gids[e]
             if j != qid:
@@ -241,6 +227,20 @@ def _scan_all(Q, q, qid, gids, gX, gS, T, bd, bi, n, cap):
                 if d <= T:
                     n = _push(bd, bi, n, cap, d, j)
     return n
+
+
+@njit(inline="always")
+def _scan_cell(Q, q, qid, cell, tab, gids, gX, gS, T, bd, bi, n, cap):
+    s = _slot(tab, cell)
+    if s >= 0:
+        dim = cell.shape[0]
+        n = _scan_range(Q, q, qid, tab[s, dim], tab[s, dim] + tab[s, dim + 1], gids, gX, gS, T, bd, bi, n, cap)
+    return n
+
+
+@njit(inline="always")
+def _scan_all(Q, q, qid, gids, gX, gS, T, bd, bi, n, cap):
+    return _scan_range(Q, q, qid, 0, gids.shape[0], gids, gX, gS, T, bd, bi, n, cap)
 
 
 @njit(inline="always")
@@ -333,6 +333,22 @@ def decide_row(bd, n, cap, m, T):
     return 0, 0.0, bd[k]
 
 
+@njit(inline="always")
+def _radius_range(Q, q, qid, lo, hi, gids, gX, gS, r, bd, bi, total, width):
+    """Push the live entries ``lo:hi`` of a grid's storage within ``r`` of ``Q[q]`` (other than ``qid``) while
+    fewer than ``width`` are held, and count the rest; returns the new count."""
+    for e in range(lo, hi):
+        j = gids[e]
+        if j != qid and gS[e] > DEAD:
+            d = _dist(gX, e, Q, q)
+            if d <= r:
+                if total < width:
+                    total = _push(bd, bi, total, width, d, j)
+                else:
+                    total += 1
+    return total
+
+
 @njit(parallel=True, cache=True)
 def radius_rows(Q, qids, A, B, ncells, SA, SB, origin, inv_h, radius, width, out_d, out_i, out_n):
     """All live nodes (other than ``qids[q]``) within ``radius[q]`` of each query, sorted, up to ``width``;
@@ -359,15 +375,7 @@ def radius_rows(Q, qids, A, B, ncells, SA, SB, origin, inv_h, radius, width, out
             gids = G[1]
             gX = G[2]
             if brute or (g == 1 and gids.shape[0] <= SMALL):
-                for e in range(gids.shape[0]):
-                    j = gids[e]
-                    if j != qids[q] and gS[e] > DEAD:
-                        d = _dist(gX, e, Q, q)
-                        if d <= r:
-                            if total < width:
-                                total = _push(bd, bi, total, width, d, j)
-                            else:
-                                total += 1
+                total = _radius_range(Q, q, qids[q], 0, gids.shape[0], gids, gX, gS, r, bd, bi, total, width)
                 continue
             R = np.int64(np.floor(reach))
             off[:] = -R
@@ -377,21 +385,32 @@ def radius_rows(Q, qids, A, B, ncells, SA, SB, origin, inv_h, radius, width, out
                         cell[d] = base[d] + off[d]
                     s = _slot(tab, cell)
                     if s >= 0:
-                        for e in range(tab[s, dim], tab[s, dim] + tab[s, dim + 1]):
-                            j = gids[e]
-                            if j != qids[q] and gS[e] > DEAD:
-                                d = _dist(gX, e, Q, q)
-                                if d <= r:
-                                    if total < width:
-                                        total = _push(bd, bi, total, width, d, j)
-                                    else:
-                                        total += 1
+                        total = _radius_range(Q, q, qids[q], tab[s, dim], tab[s, dim] + tab[s, dim + 1], gids, gX,
+                                              gS, r, bd, bi, total, width)
                 if not _odometer(off, R):
                     break
         out_n[q] = total
 
 
 # --------------------------------------------------------------------------------------------- stabs
+@njit(inline="always")
+def _stab_range(Q, q, qid, lo, hi, gids, gX, gS, out_i, out_d, o, n, cap):
+    """Count (and write, while under ``cap``) the entries ``lo:hi`` of a grid's storage whose stab radius reaches
+    ``Q[q]`` (other than ``qid``); returns the new count."""
+    for e in range(lo, hi):
+        r = gS[e]
+        if r >= 0.0:
+            dj = _dist(gX, e, Q, q)
+            if dj <= r:
+                j = gids[e]
+                if j != qid:
+                    if n < cap:
+                        out_i[o + n] = j
+                        out_d[o + n] = dj
+                    n += 1
+    return n
+
+
 @njit(inline="always")
 def _stab_one(Q, q, qid, A, B, SA, SB, origin, inv_h, reach, bigids, bigr, X, cell, base, off, frac, out_i, out_d,
               o, cap):
@@ -410,17 +429,7 @@ def _stab_one(Q, q, qid, A, B, SA, SB, origin, inv_h, reach, bigids, bigr, X, ce
         gids = G[1]
         gX = G[2]
         if g == 1 and gids.shape[0] <= SMALL:
-            for e in range(gids.shape[0]):
-                r = gS[e]
-                if r >= 0.0:
-                    dj = _dist(gX, e, Q, q)
-                    if dj <= r:
-                        j = gids[e]
-                        if j != qid:
-                            if n < cap:
-                                out_i[o + n] = j
-                                out_d[o + n] = dj
-                            n += 1
+            n = _stab_range(Q, q, qid, 0, gids.shape[0], gids, gX, gS, out_i, out_d, o, n, cap)
             continue
         off[:] = -R
         while True:
@@ -429,17 +438,8 @@ def _stab_one(Q, q, qid, A, B, SA, SB, origin, inv_h, reach, bigids, bigr, X, ce
                     cell[d] = base[d] + off[d]
                 s = _slot(tab, cell)
                 if s >= 0:
-                    for e in range(tab[s, dim], tab[s, dim] + tab[s, dim + 1]):
-                        r = gS[e]
-                        if r >= 0.0:
-                            dj = _dist(gX, e, Q, q)
-                            if dj <= r:
-                                j = gids[e]
-                                if j != qid:
-                                    if n < cap:
-                                        out_i[o + n] = j
-                                        out_d[o + n] = dj
-                                    n += 1
+                    n = _stab_range(Q, q, qid, tab[s, dim], tab[s, dim] + tab[s, dim + 1], gids, gX, gS, out_i,
+                                    out_d, o, n, cap)
             if not _odometer(off, R):
                 break
     for t in range(bigids.shape[0]):
