@@ -229,16 +229,8 @@ def test_fresh_layout_payload_equals_rosbags_serialization(n, seed, organized, n
     xyz = rng.uniform(-3, 3, size=(n, 3)).astype(np.float32)
     if nan:
         xyz[::5] = np.nan
-    fields = {}
-    for k, (dtype, count) in enumerate(extra):
-        dt = np.dtype(dtype)
-        if dt.kind == "f":
-            values = rng.normal(size=(n, count)).astype(dt)
-        else:
-            info = np.iinfo(dt)
-            values = rng.integers(info.min, info.max, size=(n, count), endpoint=True, dtype=dt)
-        fields[f"f{k}"] = values[:, 0] if count == 1 else values
-    fr = Frame.from_xyz(xyz, fields=fields, shape=(1, n) if organized else None, frame_id="lidar")
+    fr = Frame.from_xyz(xyz, fields=_random_fields(rng, n, extra), shape=(1, n) if organized else None,
+                        frame_id="lidar")
     assert _fresh_layout(fr) is not None
     assert bytes(serialize_cloud(fr, stamp_ns=42, frame_id="lidar")) == \
         serialize_pointcloud2(fr, stamp_ns=42, frame_id="lidar")

@@ -234,6 +234,7 @@ def _take_rows(p, rows):
 
 @numba.njit(cache=True, nogil=True)
 def _first_at_least(keys, k):
+    # A binary search by hand: np.searchsorted costs seconds of compilation.
     a, b = 0, len(keys)
     while a < b:
         mid = (a + b) >> 1
@@ -315,15 +316,7 @@ def _gather(px, py, pz, sp, order, cell_keys, cell_start, cell_end, origin, dims
         for iy in range(max(gy - 1, 0), min(gy + 2, dims[1])):
             for iz in range(max(gz - 1, 0), min(gz + 2, dims[2])):
                 ck = (ix * dims[1] + iy) * dims[2] + iz
-                # Binary search (np.searchsorted costs seconds of compilation).
-                a, b = 0, len(cell_keys)
-                while a < b:
-                    mid = (a + b) >> 1
-                    if cell_keys[mid] < ck:
-                        a = mid + 1
-                    else:
-                        b = mid
-                pos = a
+                pos = _first_at_least(cell_keys, ck)
                 if pos >= len(cell_keys) or cell_keys[pos] != ck:
                     continue
                 for oi in range(cell_start[pos], cell_end[pos]):
