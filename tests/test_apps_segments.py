@@ -231,3 +231,25 @@ def test_symmetric_error_counts_the_axis_not_the_turn_about_it(turn_deg, flip, w
                               "error": err}], "seconds": {}, "scene": "drc", "seed": 0, "objects": [],
               "points": {"filtered": 400}}
     assert f"rotation {want:.2f} deg (of its symmetry axis; ADD-S" in format_report(report)
+
+
+def test_object_detectors_take_their_settings_and_the_model_cache_follows_them(tmp_path, monkeypatch):
+    """The nozzle's detector refuses guessed flips with its wider margin; any other object gets the defaults; a
+    change of an object's model settings retrains its cached model."""
+    import trimesh
+
+    from mks.apps import orc_models
+    from mks.models.ppf import MatchSettings
+
+    box = trimesh.creation.box((0.1, 0.06, 0.03))
+    assert orc_models.object_detector("nozzle", box).match_settings.min_flip_margin == 0.03
+    assert orc_models.object_detector("valve", box).match_settings == MatchSettings()
+    assert orc_models.object_detector("valve", box, min_margin=0.0).match_settings.min_margin == 0.0
+    paths = orc_models.prepare_object_models(tmp_path, ["valve"])
+    key = (tmp_path / "objects.key").read_text()
+    monkeypatch.setitem(orc_models.DETECTOR_SETTINGS, "valve", {"model": {"sampling_step": 0.06}})
+    orc_models.prepare_object_models(tmp_path, ["valve"])
+    assert (tmp_path / "objects.key").read_text() != key
+    from mks.models.ppf import PPFModel
+
+    assert PPFModel.load(paths["valve"]).settings.sampling_step == 0.06

@@ -30,3 +30,31 @@ def test_the_results_file_holds_one_section_per_benchmark():
     _, sections = harness.split_sections(harness.RESULTS.read_text())
     names = [n for n, _ in sections]
     assert len(names) == len(set(names)), names
+
+
+def test_a_section_written_by_bench_all_says_so(tmp_path, monkeypatch):
+    path = tmp_path / "RESULTS.md"
+    rows = [Measurement("case", "mks", 0.5, 3, is_mks=True)]
+    harness.record("alpha", rows, command="python -m bench alpha", path=path)
+    assert "- run:" not in path.read_text()
+    monkeypatch.setenv("MKS_BENCH_ALL", "2026-12-17 02:16")
+    harness.record("alpha", rows, command="python -m bench alpha", path=path)
+    assert "- run: part of `python -m bench all`, started 2026-12-17 02:16" in path.read_text()
+
+
+def test_bench_all_runs_each_benchmark_in_its_own_process_and_reports_failures(monkeypatch, capsys):
+    import subprocess
+    import types
+
+    import bench.__main__ as cli
+
+    calls = []
+
+    def fake_call(cmd, cwd, env):
+        calls.append((cmd[-1], env["MKS_BENCH_ALL"]))
+        return 1 if cmd[-1] == "b" else 0
+
+    monkeypatch.setattr(subprocess, "call", fake_call)
+    code = cli.run_all(["a", "b", "c"], types.SimpleNamespace(quick=False, no_record=False, profile=False))
+    assert code == 1 and [n for n, _ in calls] == ["a", "b", "c"] and len({s for _, s in calls}) == 1
+    assert "failed: b" in capsys.readouterr().err
