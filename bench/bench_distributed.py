@@ -7,17 +7,19 @@ blocking congestion control):
   frame acquired through the kernel, encoded (ROS 2 CDR PointCloud2 + JSON header) and published; the subscriber decodes
   every frame back into a :class:`~mks.frame.Frame` (more than the ``zenoh`` driver does, which decodes only the
   frames the kernel reads). Two sources of the same points: a binary PCD file, whose frame is a view on the file's
-  point records (laid out as PointCloud2 lays them, so each frame's points are written into the payload with one
-  copy), and an npz file, whose frame holds one array per field (interleaved into the payload's records on every
-  frame). The ``file`` driver keeps the file's frame in memory, as a sensor's driver holds its latest frame; every
+  point records (laid out as PointCloud2 lays them, in a ``bytes`` object of their own, so each frame's points are
+  written straight into the shared-memory buffer: one copy, see :func:`mks.net.codec.encode_frame_parts`), and an
+  npz file, whose frame holds one array per field (interleaved into a payload buffer on every frame, which is then
+  copied into shared memory). The ``file`` driver keeps the file's frame in memory, as a sensor's driver holds its latest frame; every
   published frame is still encoded anew: its stamp, points and ``is_dense`` are written into the payload (a buffer
   Zenoh has finished copying may be written over, but no encoded bytes are reused);
   The station puts each payload from its shared-memory pool (:mod:`mks.net.shm`), as it does by default;
 - **raw zenoh put**: the same payload bytes, serialized once, put with a small JSON attachment; the subscriber
   takes the bytes;
 - **raw zenoh put from shared memory**: the same, each put from a fresh shared-memory buffer holding a copy of the
-  bytes: the cost floor of a publisher that writes each frame once (mks writes it twice: encoding it, then into
-  the pool, because a Zenoh shared-memory buffer takes only ``bytes`` from Python, not a numpy view).
+  bytes: the cost floor of a publisher that writes each frame once (as mks does for the PCD source; for the npz
+  source it writes it twice, encoding it, then into the pool, because a Zenoh shared-memory buffer takes only
+  ``bytes`` from Python, not a numpy view).
 
 Each burst also reports the CPU time per frame of the publisher process (all its threads) and of the subscriber.
 

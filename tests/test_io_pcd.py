@@ -445,3 +445,39 @@ def test_output_folder_missing_and_no_overwrite(tmp_path):
 def test_errors_are_mks_errors():
     """The CLI relies on every bad-input error being an MksError."""
     assert issubclass(FormatError, MksError) and issubclass(InputError, MksError)
+
+
+def test_binary_records_are_read_into_their_own_bytes_whatever_the_header_length(tmp_path, monkeypatch):
+    """A binary file's header is found in a first read of a few KiB, and its records are then read into one
+    ``bytes`` object of exactly their size (what a station puts into shared memory in one copy). Oracle: the
+    whole-file read, bit for bit, with the probe cut anywhere around the header's end (mid-line, just before and
+    just after the DATA line's newline, past the end of the file); a header keyword warning is given once."""
+    import warnings
+
+    import mks.io.pcd as pcd
+
+    rng = np.random.default_rng(3)
+    fr = Frame({"x": rng.normal(size=40).astype(np.float32), "y": rng.normal(size=40).astype(np.float32),
+                "z": rng.normal(size=40).astype(np.float32)})
+    path = tmp_path / "c.pcd"
+    write_pcd(fr, path, encoding="binary")
+    data = path.read_bytes()
+    data = data.replace(b"VERSION", b"COLOUR blue\nVERSION", 1)  # an unknown keyword: one warning
+    path.write_bytes(data)
+    end = data.index(b"DATA binary\n") + len(b"DATA binary\n")
+    monkeypatch.setattr(pcd, "_HEADER_PROBE", 1 << 30)  # never the probe's limit: the whole-file oracle
+    with pytest.warns(UserWarning, match="COLOUR"):
+        want = read_pcd(path)
+    for probe in (8, end - 3, end - 1, end, end + 1, len(data) + 10):
+        monkeypatch.setattr(pcd, "_HEADER_PROBE", probe)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            got = read_pcd(path)
+        assert [str(w.message).count("COLOUR") for w in caught] == [1], probe
+        assert_same_frame(got, want)
+        root = got["x"].base.base
+        assert (type(root) is bytes and len(root) == 40 * 12) == (probe >= end), probe
+        for cut in (13, 12 * 40):
+            path.with_name("short.pcd").write_bytes(data[:-cut])
+            with pytest.raises(FormatError, match=r"short.pcd.*truncated: the header promises 40 points"):
+                read_pcd(path.with_name("short.pcd"))

@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import example, given
 from hypothesis import strategies as st
 
 from mks.errors import ConfigError, SchemaError
@@ -325,3 +325,62 @@ def test_payloads_of_either_byte_order_decode_to_the_frame(n, seed, big, extra):
     header = Header("s", "lidar", 0, 5, "lidar", np.eye(4), np.eye(4), fr.schema, None, n, n)
     got = decode_payload(raw, header)
     _assert_same(fr, got)
+
+
+@given(n=st.integers(0, 40), seed=st.integers(0, 2**16), nan_every=st.sampled_from([0, 1, 3]),
+       coord=st.sampled_from(["float32", "float64"]),
+       extra=st.lists(st.tuples(st.sampled_from(_PLAIN_TYPES), st.integers(1, 3)), max_size=3))
+@example(n=12, seed=1, nan_every=0, coord="float32", extra=[("float32", 1)])  # x y z intensity: in pieces
+@example(n=12, seed=2, nan_every=3, coord="float64", extra=[])
+def test_a_binary_pcd_frame_encodes_in_pieces_that_join_to_the_payload(n, seed, nan_every, coord, extra):
+    """A binary PCD file's records are one ``bytes`` object of their own; when they are laid out as PointCloud2
+    lays out a fresh frame (no padding), the payload comes in three pieces whose middle one *is* that object and
+    whose concatenation is the payload byte for byte (stamp and is_dense included); otherwise no pieces. Frames
+    of columns, of a decoded payload (the records sit inside the whole message) and of a bytearray (writable)
+    get no pieces either."""
+    import tempfile
+    from pathlib import Path
+
+    from mks.io import read, write
+    from mks.net import encode_frame_parts
+    from mks.net.codec import _fresh_layout, packed_records
+
+    rng = np.random.default_rng(seed)
+    xyz = rng.uniform(-3, 3, size=(n, 3)).astype(coord)
+    if nan_every:
+        xyz[::nan_every, 2] = np.nan
+    columns = Frame.from_xyz(xyz, fields=_random_fields(rng, n, extra), frame_id="lidar")
+    with tempfile.TemporaryDirectory() as tmp:
+        write(columns, Path(tmp) / "c.pcd", encoding="binary")
+        from_file = read(Path(tmp) / "c.pcd").with_meta(frame_id="lidar")
+    args = dict(station="head", sensor="laser", seq=7, stamp_ns=1_700_000_000_123_456_789, T_world_sensor=T_WS)
+    want = _encode(from_file)
+    plan = _fresh_layout(from_file)
+    got = encode_frame_parts(from_file, **args)
+    assert (got is not None) == (packed_records(from_file, plan) is not None)
+    if got is not None:
+        (head, points, tail), att = got
+        assert b"".join((head, points, tail)) == bytes(want[0]) and att == want[1]
+        assert points is from_file[from_file.names[0]].base.base  # the file's records, not a copy
+        assert tail == (b"\x00" if nan_every and n else b"\x01")
+    decoded, _ = decode_frame(bytes(want[0]), want[1])
+    assert encode_frame_parts(columns, **args) is None and encode_frame_parts(decoded, **args) is None
+    if n >= 2:
+        rows = np.frombuffer(bytearray(from_file.to_structured().tobytes()), dtype=from_file.to_structured().dtype)
+        writable = Frame({k: rows[k] for k in from_file.names}, schema=from_file.schema, frame_id="lidar")
+        assert encode_frame_parts(writable, **args) is None
+
+
+def test_pieces_above_the_payload_limit_are_refused():
+    import tempfile
+    from pathlib import Path
+
+    from mks.io import read, write
+    from mks.net import encode_frame_parts
+
+    with tempfile.TemporaryDirectory() as tmp:
+        write(Frame.from_xyz(np.zeros((100, 3), np.float32)), Path(tmp) / "c.pcd", encoding="binary")
+        fr = read(Path(tmp) / "c.pcd")
+    with pytest.raises(PayloadTooLarge, match="frame 7 of head/laser"):
+        encode_frame_parts(fr, station="head", sensor="laser", seq=7, stamp_ns=1, T_world_sensor=T_WS,
+                           max_payload=1000)

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from _stations import StationProcess, client, cloud, free_port, wait_token, write_station_spec
-from mks.io import read
+from mks.io import read, write
 from mks.net import decode_frame, encode_request
 from mks.sensors.station import inside_box
 from mks.sensors.driver import Request
@@ -383,17 +383,22 @@ def test_the_sender_puts_every_message_in_order_and_recycles_buffers():
     assert seen and len(lines) == 1 and "session closed" in lines[0]
 
 
+@pytest.mark.parametrize("source", ["npz", "pcd"])
 @pytest.mark.parametrize("pool", ["default", "off", "one frame"])
-def test_an_in_process_station_sends_back_to_back_frames_in_order_and_bit_exact(tmp_path, pool):
+def test_an_in_process_station_sends_back_to_back_frames_in_order_and_bit_exact(tmp_path, pool, source):
     """Frames published faster than one at a time (the sender puts one while the next is encoded) all arrive,
     in order, each equal to the file's points: through the shared-memory pool, without it, and with a pool of
-    one frame's size (most frames then find it still held by the subscriber and go as bytes)."""
+    one frame's size (most frames then find it still held by the subscriber and go as bytes); from a file of
+    columns and from a binary PCD file, whose records go into the pool in pieces (encode_frame_parts)."""
     from mks.net import SessionSettings
     from mks.net.shm import DEFAULT_SHM_POOL
     from mks.sensors.station import Station
 
     spec = write_station_spec(tmp_path, {"a": (cloud(20_000, seed=5), 50.0)}, name="burst")
     want = read(tmp_path / "a.npz")
+    if source == "pcd":
+        write(want, tmp_path / "a.pcd", encoding="binary")
+        spec.write_text(spec.read_text().replace('"a.npz"', '"a.pcd"'))
     port = free_port()
     got = []
     with Kernel.load(spec) as k:
@@ -421,6 +426,11 @@ def test_an_in_process_station_sends_back_to_back_frames_in_order_and_bit_exact(
     assert [h.seq for _, h in got] == list(range(30))
     for frame, _ in got[::7]:
         _same_fields(frame, want)
+    if source == "pcd":  # the file's records qualify for the one-copy pieces
+        from mks.net import encode_frame_parts
+
+        assert encode_frame_parts(read(tmp_path / "a.pcd"), station="bu", sensor="a", seq=0, stamp_ns=0,
+                                  T_world_sensor=np.eye(4)) is not None
     assert shm.shared + shm.copied == 30
     if pool == "default":
         assert shm.shared == 30, shm.unavailable
@@ -442,6 +452,9 @@ def test_the_shared_memory_pool_copies_what_fits_and_hands_back_the_rest():
     assert (pool.shared, pool.copied) == (1, 2)
     off = ShmPool(0)
     assert off.wrap(big) is big and off.unavailable
+    pieces = (b"head", bytes(range(256)) * 64, b"\x01")  # encode_frame_parts' payload in three pieces
+    assert bytes(pool.wrap(pieces)) == b"".join(pieces) and pool.shared == 2
+    assert off.wrap(pieces) == b"".join(pieces) and off.copied == 2  # joined when it goes as bytes
     for bad in (-1, 1.5, True, "64", "abc"):
         with pytest.raises(ConfigError, match="shared-memory pool size"):
             ShmPool(bad)

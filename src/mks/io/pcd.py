@@ -5,8 +5,8 @@ errors without the file or line, accepts a header whose WIDTH x HEIGHT differs f
 short binary data; its ascii reader needs single-space separators; its ascii writer prints floats with ``%.10f``
 (so small values do not round-trip); binary_compressed data is copied field by field into a new array; COUNT > 1
 fields become ``name__0000`` columns. The format is simple enough that an exact, vectorised reader is short:
-binary data becomes a zero-copy structured view of the file's bytes, binary_compressed data zero-copy views of the
-decompressed block (the codec is python-lzf), and ascii data is parsed by numpy column by column.
+binary data becomes a structured view of its records, read into a ``bytes`` object of their own (no copy after the
+read), binary_compressed data zero-copy views of the decompressed block (the codec is python-lzf), and ascii data is parsed by numpy column by column.
 
 Field mapping: a packed colour field ``rgb`` (F 4, or U/I 4) or ``rgba`` (U 4) becomes the frame's ``rgb``
 (uint8, count 3); ``rgba`` also gives ``alpha``, and so does ``rgb`` when its top byte varies (a constant top byte
@@ -209,13 +209,50 @@ def parse_header(buf: bytes, path: Path) -> PcdHeader:
 
 
 # ------------------------------------------------------------------------------------------------- reading
-def _read_binary(buf: bytes, h: PcdHeader, path: Path) -> dict[str, np.ndarray]:
-    dt = h.row_dtype()
-    need = h.points * dt.itemsize
-    have = len(buf) - h.data_offset
+#: Bytes read first to find a binary file's header; a longer header makes the reader take the whole file at once.
+_HEADER_PROBE = 64 * 2**10
+
+
+def _probe_binary(path: Path) -> tuple[PcdHeader, dict[str, np.ndarray]] | None:
+    """A binary file's header and fields, its point records read into a ``bytes`` object of their own: a frame
+    of its fields is one buffer of records, which a station puts into shared memory in one copy (see
+    :func:`mks.net.codec.encode_frame_parts`). None when the file is not binary or its header does not end, with
+    its DATA line's newline, in the first :data:`_HEADER_PROBE` bytes (the caller then reads the whole file); the
+    header's warnings are given only when the header is taken."""
+    with open(path, "rb") as f:
+        head = f.read(_HEADER_PROBE)
+        if not head:
+            return None  # the full read says the file is empty
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                h = parse_header(head, path)
+            except FormatError:
+                return None  # a header longer than the probe, or a bad one: the full read says which
+        if h.encoding != "binary" or head[h.data_offset - 1:h.data_offset] != b"\n":
+            return None
+        dt = h.row_dtype()
+        need = h.points * dt.itemsize
+        _check_binary_size(os.fstat(f.fileno()).st_size - h.data_offset, need, h, dt, path)
+        f.seek(h.data_offset)
+        data = f.read(need)
+    _check_binary_size(len(data), need, h, dt, path)  # (the file may have shrunk since)
+    for w in caught:
+        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno, source=w.source)
+    rows = np.frombuffer(data, dtype=dt, count=h.points)
+    return h, {name: rows[name] for name in dt.names}
+
+
+def _check_binary_size(have: int, need: int, h: PcdHeader, dt: np.dtype, path: Path) -> None:
     if have < need:
         raise FormatError(path, f"truncated: the header promises {h.points} points ({need} bytes of binary data), "
                           f"the file holds {have} bytes ({have // max(dt.itemsize, 1)} whole points)")
+
+
+def _read_binary(buf: bytes, h: PcdHeader, path: Path) -> dict[str, np.ndarray]:
+    dt = h.row_dtype()
+    need = h.points * dt.itemsize
+    _check_binary_size(len(buf) - h.data_offset, need, h, dt, path)
     rows = np.frombuffer(buf, dtype=dt, count=h.points, offset=h.data_offset)
     return {name: rows[name] for name in dt.names}
 
@@ -367,14 +404,18 @@ def read_pcd(path: str | os.PathLike) -> Frame:
 
 def _read_pcd(path) -> Frame:
     p = check_input_path(path)
-    buf = read_bytes(p)
-    h = parse_header(buf, p)
-    if h.encoding == "binary":
-        raw = _read_binary(buf, h, p)
-    elif h.encoding == "binary_compressed":
-        raw = _read_compressed(buf, h, p)
+    probed = _probe_binary(p)
+    if probed is not None:
+        h, raw = probed
     else:
-        raw = _read_ascii(buf, h, p)
+        buf = read_bytes(p)
+        h = parse_header(buf, p)
+        if h.encoding == "binary":
+            raw = _read_binary(buf, h, p)
+        elif h.encoding == "binary_compressed":
+            raw = _read_compressed(buf, h, p)
+        else:
+            raw = _read_ascii(buf, h, p)
 
     meta: dict = {"format": "pcd", "encoding": h.encoding, "pcd_version": h.version, "pcd_viewpoint": h.viewpoint}
     fields: dict[str, np.ndarray] = {}

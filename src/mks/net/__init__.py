@@ -20,6 +20,7 @@ from mks.net.codec import (
     decode_payload,
     decode_request,
     encode_frame,
+    encode_frame_parts,
     encode_request,
     payload_limit,
 )
@@ -28,7 +29,7 @@ from mks.net.session import SessionSettings, acquire_session, make_config, open_
 
 __all__ = [
     "DEFAULT_MAX_PAYLOAD", "AttachmentError", "Header", "PayloadTooLarge", "decode_frame", "decode_header",
-    "decode_payload", "decode_request", "encode_frame", "encode_request", "payload_limit", "acquire_key",
-    "alive_key", "frame_key", "split_key", "SessionSettings", "make_config", "open_session", "acquire_session",
-    "release_session",
+    "decode_payload", "decode_request", "encode_frame", "encode_frame_parts", "encode_request", "payload_limit",
+    "acquire_key", "alive_key", "frame_key", "split_key", "SessionSettings", "make_config", "open_session",
+    "acquire_session", "release_session",
 ]

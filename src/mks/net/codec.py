@@ -169,9 +169,73 @@ def encode_frame(frame: Frame, *, station: str, sensor: str, seq: int, stamp_ns:
     payload = serialize_cloud(frame, stamp_ns=int(stamp_ns), frame_id=frame.frame_id, into=buffer)
     if len(payload) > max_payload:
         raise PayloadTooLarge(len(payload), max_payload, f"frame {seq} of {station}/{sensor}")
+    return payload, _attachment(frame, station, sensor, seq, stamp_ns, T, acquired)
+
+
+def encode_frame_parts(frame: Frame, *, station: str, sensor: str, seq: int, stamp_ns: int,
+                       T_world_sensor: np.ndarray, acquired: int | None = None,
+                       max_payload: int = DEFAULT_MAX_PAYLOAD) -> tuple[tuple[bytes, bytes, bytes], bytes] | None:
+    """:func:`encode_frame` with the payload in three pieces, ``(head, points, tail)``, whose concatenation is
+    its payload, when the frame's points already are one immutable buffer of PointCloud2 records: the ``points``
+    piece is that buffer itself (a binary PCD file's records, see :func:`mks.io.pcd.read_pcd`). A shared-memory
+    pool then writes the points once, straight from the file's bytes (:meth:`mks.net.shm.ShmPool.wrap`).
+
+    Returns None for any other frame (use :func:`encode_frame`). Parameters and errors are those of
+    :func:`encode_frame`.
+    """
+    T = _rigid(T_world_sensor, "T_world_sensor")
+    pieces = serialize_cloud_parts(frame, stamp_ns=int(stamp_ns), frame_id=frame.frame_id)
+    if pieces is None:
+        return None
+    size = sum(len(p) for p in pieces)
+    if size > max_payload:
+        raise PayloadTooLarge(size, max_payload, f"frame {seq} of {station}/{sensor}")
+    return pieces, _attachment(frame, station, sensor, seq, stamp_ns, T, acquired)
+
+
+def _attachment(frame: Frame, station: str, sensor: str, seq: int, stamp_ns: int, T: np.ndarray,
+                acquired: int | None) -> bytes:
     header = Header(station, sensor, int(seq), int(stamp_ns), frame.frame_id, T, frame.T_frame_sensor,
                     frame.schema, frame.shape, frame.n, frame.n if acquired is None else int(acquired))
-    return payload, json.dumps(header.to_dict(), separators=(",", ":"), allow_nan=False).encode()
+    return json.dumps(header.to_dict(), separators=(",", ":"), allow_nan=False).encode()
+
+
+def serialize_cloud_parts(frame: Frame, *, stamp_ns: int, frame_id: str) -> tuple[bytes, bytes, bytes] | None:
+    """:func:`serialize_cloud` as ``(head, points, tail)``: the message up to and with the 4-byte length of
+    ``data``, the points (the frame's own buffer of records, not a copy) and the ``is_dense`` byte; None unless
+    the frame's fields are views on one ``bytes`` object that holds exactly its records in the fresh layout.
+
+    Only ``bytes`` qualify: the pieces are copied later, on a sender thread, and a buffer nobody can write to is
+    still the frame's points then.
+    """
+    plan = _fresh_layout(frame)
+    sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    if plan is None or not -(1 << 31) <= sec < (1 << 31):
+        return None
+    records = packed_records(frame, plan)
+    if records is None:
+        return None
+    root = frame[plan[0][0]]
+    while isinstance(root, np.ndarray) and root.base is not None:
+        root = root.base
+    if type(root) is not bytes or len(root) != records.size or \
+            np.frombuffer(root, dtype=np.uint8).ctypes.data != records.ctypes.data:
+        return None
+    h, w = frame.shape if frame.shape is not None else (1, frame.n)
+    empty, _ = _template(tuple(plan), h, w, str(frame_id), True)
+    if empty is None:
+        return None
+    at = len(empty) - 5  # where data's length goes
+    head = bytearray(empty[:at + 4])
+    head[at:] = records.size.to_bytes(4, "little")
+    _STAMP.pack_into(head, 4, sec, nanosec)
+    top = None
+    if records.size % 4 == 0 and records.ctypes.data % 4 == 0:
+        from mks.net._records import top_exponent
+
+        top = top_exponent(records.view(np.uint32))
+    finite = _coordinates_finite(frame, root, 0, records.size, top)
+    return bytes(head), root, b"\x01" if finite else b"\x00"
 
 
 def serialize_cloud(frame: Frame, *, stamp_ns: int, frame_id: str, into: bytearray | None = None) -> bytearray:
@@ -274,7 +338,7 @@ def packed_records(frame: Frame, plan) -> np.ndarray | None:
 _BIG_ENDIAN_HOST = sys.byteorder == "big"  # the payload is little-endian CDR: a native block is not it
 
 
-def _coordinates_finite(frame: Frame, out: bytearray, offset: int, size: int, top) -> bool:
+def _coordinates_finite(frame: Frame, out: bytes | bytearray, offset: int, size: int, top) -> bool:
     """Whether every float x y z of the frame is finite (the message's ``is_dense``): from the exponent bits of
     the coordinates when each is one float32 array (exact), else from the pass over the written records when it
     found no word with all exponent bits set, else from the coordinates' values."""

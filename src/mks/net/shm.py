@@ -58,16 +58,18 @@ class ShmPool:
         self.copied = 0
         self._provider = None
 
-    def wrap(self, payload: bytes | bytearray):
+    def wrap(self, payload: bytes | bytearray | tuple[bytes, ...]):
         """``payload`` copied into a shared-memory buffer (a ``zenoh.shm.ZShmMut`` to pass to ``put``), or
         ``payload`` itself when it is small, does not fit in the pool's free space, or there is no pool.
 
+        ``payload`` may be a tuple of ``bytes`` pieces (:func:`mks.net.codec.encode_frame_parts`): they are written
+        one after the other into the buffer, or joined into one ``bytes`` when the payload goes as given.
+
         Never blocks: a pool whose buffers are all still held by subscribers makes the payload go as bytes.
         """
-        n = len(payload)
+        n = sum(len(p) for p in payload) if isinstance(payload, tuple) else len(payload)
         if self.unavailable or n < self.min_payload or n > self.size:
-            self.copied += 1
-            return payload
+            return self._as_given(payload)
         import zenoh
 
         if self._provider is None:
@@ -76,22 +78,29 @@ class ShmPool:
                 # Touching a tmpfs page past its size limit kills the process (SIGBUS): leave room to spare.
                 self.unavailable = (f"{free / 2**20:.0f} MiB free in {SHM_DIR}, less than twice the pool "
                                     f"({self.size / 2**20:.0f} MiB): a smaller pool (--shm-mb) would fit")
-                self.copied += 1
-                return payload
+                return self._as_given(payload)
             try:
                 self._provider = zenoh.shm.ShmProvider.default_backend(self.size)
             except Exception as exc:  # no /dev/shm, or a build without shared memory
                 self.unavailable = f"no shared-memory provider: {exc}"
-                self.copied += 1
-                return payload
+                return self._as_given(payload)
+        # Reclaim the chunks subscribers have let go of first: the allocator then hands back one just freed, still
+        # in cache, where otherwise it walks the whole pool and every copy goes to cold memory (twice as slow).
+        self._provider.garbage_collect()
         try:
             buf = self._provider.alloc(n, policy=zenoh.shm.GarbageCollect(zenoh.shm.Defragment()))
         except Exception:  # every chunk is held: send this one as bytes rather than wait
-            self.copied += 1
-            return payload
-        buf[0:n] = payload
+            return self._as_given(payload)
+        at = 0
+        for piece in payload if isinstance(payload, tuple) else (payload,):
+            buf[at:at + len(piece)] = piece
+            at += len(piece)
         self.shared += 1
         return buf
+
+    def _as_given(self, payload):
+        self.copied += 1
+        return b"".join(payload) if isinstance(payload, tuple) else payload
 
 
 def _whole(value, least: int) -> bool:

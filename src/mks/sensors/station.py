@@ -35,6 +35,7 @@ from mks.net.codec import (
     PayloadTooLarge,
     decode_request,
     encode_frame,
+    encode_frame_parts,
 )
 from mks.net.keys import acquire_key, alive_key, frame_key
 from mks.net.session import DEFAULT_STATION_LISTEN, SessionSettings, close_at_exit, open_session
@@ -231,9 +232,16 @@ class Station:
                 self._failed(s, str(exc))
                 return False
             try:
-                payload, att = encode_frame(frame, station=self.name, sensor=name, seq=s.seq, stamp_ns=stamp_ns,
-                                            T_world_sensor=T_world, acquired=acquired,
-                                            max_payload=self.max_payload, buffer=s.sender.spare())
+                encoded = None
+                if s.sender.shm.size and not s.sender.shm.unavailable:
+                    # points already one buffer of records go into shared memory in one copy, on the sender
+                    encoded = encode_frame_parts(frame, station=self.name, sensor=name, seq=s.seq,
+                                                 stamp_ns=stamp_ns, T_world_sensor=T_world, acquired=acquired,
+                                                 max_payload=self.max_payload)
+                payload, att = encoded or encode_frame(frame, station=self.name, sensor=name, seq=s.seq,
+                                                       stamp_ns=stamp_ns, T_world_sensor=T_world,
+                                                       acquired=acquired, max_payload=self.max_payload,
+                                                       buffer=s.sender.spare())
             except PayloadTooLarge as exc:
                 self._warn_once(s, "payload", f"station {self.name!r} sensor {name!r}: frame not sent: {exc}")
                 return False
@@ -333,8 +341,9 @@ class _Sender:
     """Puts one publisher's messages from a thread of its own, in the order given.
 
     :meth:`send` waits while one message is queued and not yet taken, so at most three payloads exist at a time
-    (one being put, one queued, one being encoded). A large payload is copied into the shared-memory pool ``shm``
-    here, off the encoding thread; Zenoh copies any other before ``put`` returns. Either way a bytearray payload is
+    (one being put, one queued, one being encoded). A large payload, whole or in the pieces of
+    :func:`~mks.net.codec.encode_frame_parts`, is copied into the shared-memory pool ``shm`` here, off the encoding
+    thread; Zenoh copies any other before ``put`` returns. Either way a bytearray payload is
     then kept as a spare buffer for the next frame of the same size (:meth:`spare`).
     """
 
