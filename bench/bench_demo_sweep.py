@@ -1,7 +1,7 @@
 """The demo's answers over many seeds: for each DRC object, how often ``run_demo`` reports it found, found within
 5 degrees and 1 cm of the simulator's truth, and found but wrong (more than 10 degrees or 2 cm off).
 
-Seeds 0-35 (``--quick``: 0-1) with every ``DemoSettings`` default, in one process, the models trained once into a
+Seeds 0-49 (``--quick``: 0-1) with every ``DemoSettings`` default, in one process, the models trained once into a
 temporary cache. Errors are those of ``report.json``: the nozzle's ``rotation_deg`` is the angle of its directed
 symmetry axis; every other object's is the full rotation. Also the per-segment class accuracy over the seeds and the
 time per cached demo run (in process: imports done once).
@@ -50,7 +50,7 @@ def tally(reports: list[tuple[int, dict]]) -> dict[str, dict]:
 def run(quick: bool = False):
     from mks.apps.orc import DemoSettings, run_demo
 
-    seeds = range(2) if quick else range(36)
+    seeds = range(2) if quick else range(50)
     load0 = os.getloadavg()[0]
     reports, times, right, judged = [], [], 0, 0
     with tempfile.TemporaryDirectory(prefix="mks-demo-sweep-") as tmp:

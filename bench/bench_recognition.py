@@ -11,8 +11,8 @@ Cases:
 
 For every case the measured detectors run with ``min_score=0``, up to 5 instances and the ambiguity and pinning
 tests off, so that the wrong hypotheses are seen too; ``shipped`` is what a user gets, with one instance:
-``PPFDetector()`` with every default, or for the hose nozzle the demo's settings for it (a wider flip margin,
-``mks.apps.orc_models.DETECTOR_SETTINGS``). A pose is *right* when its rotation error is at most 10 degrees, its centroid error at
+``PPFDetector()`` with every default, or for the drill and the hose nozzle the demo's settings for them (the
+occlusion-aware flip test, and for the nozzle a wider flip margin: ``mks.apps.orc_models.DETECTOR_SETTINGS``). A pose is *right* when its rotation error is at most 10 degrees, its centroid error at
 most 2 cm and its ADD-S (mean distance of the moved model to the true one, nearest points) at most 0.1 of the
 diameter; it is *within target* at 5 degrees and 1 cm. The hose nozzle is a body of revolution about its x axis
 (only its thin bail handle breaks that), so its rotation error is the angle between the estimated and the true x
@@ -114,6 +114,13 @@ def _detectors(model_source, name: str = ""):
         out["cg"] = (CGDetector().fit(model_source), {})
     out["shipped"] = (object_detector(name, ppf.model_), {})
     return out
+
+
+def _settings_line() -> str:
+    from mks.apps.orc_models import DETECTOR_SETTINGS
+
+    return "; ".join(f"{name}: " + ", ".join(f"{k}={v}" for k, v in d.get("match", {}).items())
+                     for name, d in DETECTOR_SETTINGS.items())
 
 
 def _margin(instances, pts, diameter) -> float:
@@ -363,7 +370,8 @@ def run(quick: bool, *, seeds: range | None = None, with_cg: bool = True):
              f"right: within {RIGHT_DEG:.0f} deg, {100 * RIGHT_M:.0f} cm and ADD-S <= {RIGHT_ADDS} diameter (nozzle: "
              "the angle of its x axis, directed); on target: 5 deg and 1 cm; measured methods with min_score=0, up "
              "to 5 instances and the ambiguity and pinning tests off; 'shipped' is PPFDetector() with every default "
-             "(the nozzle: min_flip_margin=0.03, mks.apps.orc_models.DETECTOR_SETTINGS), one instance"]
+             "(the drill and the nozzle: mks.apps.orc_models.DETECTOR_SETTINGS, "
+             f"{_settings_line()}), one instance"]
     hyps: list[Hypothesis] = []
     seconds: dict[str, list[float]] = {}
     t0 = time.perf_counter()

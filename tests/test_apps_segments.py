@@ -234,8 +234,8 @@ def test_symmetric_error_counts_the_axis_not_the_turn_about_it(turn_deg, flip, w
 
 
 def test_object_detectors_take_their_settings_and_the_model_cache_follows_them(tmp_path, monkeypatch):
-    """The nozzle's detector refuses guessed flips with its wider margin; any other object gets the defaults; a
-    change of an object's model settings retrains its cached model."""
+    """The nozzle's and the drill's detectors refuse guessed flips with their margins; any other object gets the
+    defaults; a change of an object's model settings retrains its cached model."""
     import trimesh
 
     from mks.apps import orc_models
@@ -243,6 +243,9 @@ def test_object_detectors_take_their_settings_and_the_model_cache_follows_them(t
 
     box = trimesh.creation.box((0.1, 0.06, 0.03))
     assert orc_models.object_detector("nozzle", box).match_settings.min_flip_margin == 0.03
+    for name in ("nozzle", "drill"):  # mostly hidden in the demo: the flips are judged against the whole scene
+        assert orc_models.object_detector(name, box).match_settings.min_occlusion_flip_margin == 0.03
+    assert MatchSettings().min_occlusion_flip_margin == 0.0
     assert orc_models.object_detector("valve", box).match_settings == MatchSettings()
     assert orc_models.object_detector("valve", box, min_margin=0.0).match_settings.min_margin == 0.0
     paths = orc_models.prepare_object_models(tmp_path, ["valve"])

@@ -89,3 +89,62 @@ def _sensor(eye):
     T = np.eye(4)
     T[:3, 3] = eye
     return T
+
+
+def _l_shape():
+    """A bar with a block at one end: its end-to-end half turns are no symmetry."""
+    bar = trimesh.creation.box(extents=(0.3, 0.06, 0.06))
+    block = trimesh.creation.box(extents=(0.06, 0.06, 0.1))
+    block.apply_translation([0.12, 0.0, 0.08])
+    return trimesh.util.concatenate([bar, block])
+
+
+def _seen(mesh, vp, seed):
+    """Surface points of ``mesh`` whose faces turn to the viewpoint ``vp``."""
+    pts, idx = trimesh.sample.sample_surface(mesh, 20000, seed=seed)
+    return pts[np.einsum("ij,ij->i", vp - pts, mesh.face_normals[idx]) > 0]
+
+
+def test_the_occlusion_aware_flip_test_refuses_a_pose_whose_flip_explains_the_scene_as_well():
+    """Oracle: construction. The scene is the L-shaped model's surface seen from above; the right pose's flips
+    (half turns that are no symmetry) explain it worse, so the pose is kept, with the best flip's score beside
+    its own. When the scene also holds a copy turned over about its longest axis in the same place, that
+    flip explains the scene as well: which way up the object lies is a guess, and the pose is refused with
+    reason ``flip``."""
+    from mks.models.ppf import Detection
+    from mks.models.ppf.detector import model_flips
+    from mks.models.ppf.occlusion import OcclusionScorer
+
+    mesh = _l_shape()
+    det = PPFDetector(match_settings=MatchSettings(min_occlusion_flip_margin=0.03)).fit(mesh)
+    m = det.model_
+    vp = np.array([0.05, -0.2, 1.5])
+    flips = [F for F in model_flips(m.dense_points)
+             if _mean_nearest(m.dense_points, F) > 0.5 * det.match_settings.inlier_distance * m.step]
+    assert flips  # the L has flips that are no symmetry
+    seen = _seen(mesh, vp, 3)
+    one = Detection(np.eye(4), 0.0, 0.0, 1, flipped=tuple(flips))
+    kept, rejected = det._occlusion_verify([one], None, 0.5, OcclusionScorer(seen, vp))
+    assert len(kept) == 1 and rejected is None
+    d = kept[0]
+    assert d.score > 0.9 and d.occlusion["flip_score"] < d.score - det.match_settings.min_occlusion_flip_margin
+    F = flips[-1]  # about the axis of largest spread (near the bar's)
+    turned = mesh.copy()
+    turned.apply_transform(F)
+    both = np.vstack([seen, _seen(turned, vp, 4)])
+    one = Detection(np.eye(4), 0.0, 0.0, 1, flipped=(F,))
+    kept, rejected = det._occlusion_verify([one], None, 0.5, OcclusionScorer(both, vp))
+    assert kept == [] and rejected.reason == "flip"
+    assert rejected.occlusion["flip_score"] > rejected.score - det.match_settings.min_occlusion_flip_margin
+    off = PPFDetector(match_settings=MatchSettings(min_occlusion_flip_margin=0.0)).fit(m)
+    kept, _ = off._occlusion_verify([one], None, 0.5, OcclusionScorer(both, vp))
+    assert len(kept) == 1  # the test disabled: the guess is reported
+    with pytest.raises(ConfigError, match="min_occlusion_flip_margin"):
+        MatchSettings(min_occlusion_flip_margin=-0.1)
+
+
+def _mean_nearest(points, F):
+    """Mean distance from the points moved by ``F`` to the nearest of the points (0 for a symmetry)."""
+    from scipy.spatial import cKDTree
+
+    return float(cKDTree(points).query((F[:3, :3] @ points.T).T + F[:3, 3])[0].mean())

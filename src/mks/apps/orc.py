@@ -97,6 +97,9 @@ class DemoSettings:
     fallback_min_score, fallback_min_detector_score : float
         When no target-classified cluster gives a detection and every cluster is searched, a stricter test
         without the classifier's support: this occlusion-aware score, and this plain score.
+    fallback_max_other_confidence : float
+        ... and a pose found in that search is refused when the cluster it lies on is classified as another
+        object with at least this confidence (a nozzle's likeness standing on a bottle).
     target : str
         The object looked for: a procedural library object, named so in the scene and as a class.
     min_cluster_coverage : float
@@ -119,12 +122,16 @@ class DemoSettings:
     min_score: float = 0.6
     fallback_min_score: float = 0.7
     fallback_min_detector_score: float = 0.45
+    fallback_max_other_confidence: float = 0.8
     target: str = TARGET
     min_cluster_coverage: float = 0.6
     objects: tuple = ("valve", "nozzle", "door")
     sensors: DemoSensors = DemoSensors()
 
     def __post_init__(self):
+        if not 0.0 <= self.fallback_max_other_confidence <= 1.0:
+            raise ConfigError(f"fallback_max_other_confidence: expected a confidence in [0, 1], got "
+                              f"{self.fallback_max_other_confidence!r}")
         unknown = [o for o in self.objects if o not in POSED_OBJECTS or o == self.target]
         if unknown:
             raise ConfigError(f"objects: {unknown} are not posed objects other than the target; choose from "
@@ -194,7 +201,7 @@ def run_demo(out_dir: str | os.PathLike = "mks-demo", settings: DemoSettings | N
         shapes_path, target_path = prepare_models(Path(models_dir) if models_dir else out / "models", s)
         classes = [str(c) for c in load_model(shapes_path).classes_]
         model = PPFModel.load(target_path)
-        detector = PPFDetector().fit(model)
+        detector = object_detector(s.target, model) if s.target in POSED_OBJECTS else PPFDetector().fit(model)
         # The door has no PPF model: it is found by its depth step in the wall and its lever handle.
         others = {n: PPFModel.load(p) for n, p in
                   prepare_object_models(Path(models_dir) if models_dir else out / "models",

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mks.models.ppf.detector import REJECTIONS
+from mks.apps.orc_detect import SEARCH_REJECTIONS
 from mks.transform import rotation_angle_deg, transform_points
 
 __all__ = ["classification_accuracy", "describe_segments", "evaluate_detections", "evaluate_object",
@@ -121,7 +121,7 @@ def evaluate_object(outcome, acquired, name: str, cls: str, model_points: np.nda
     ``T_world_object``, ``score`` and ``error`` (``rotation_deg``, ``translation_m``; with ``axis``, a
     symmetric object's: ``rotation_deg`` about that axis, see :func:`symmetric_pose_error`) where the simulator knows the truth; when not found, the
     best rejected hypothesis's ``best_rejected_score`` (None when none was verified) and the ``reason`` it was
-    rejected (:data:`mks.models.ppf.detector.REJECTIONS`)."""
+    rejected (:data:`mks.apps.orc_detect.SEARCH_REJECTIONS`)."""
     names = [o.name for o in acquired.truth.objects]
     truth = acquired.truth.object(name) if name in names else None
     if not outcome.detections:
@@ -129,7 +129,7 @@ def evaluate_object(outcome, acquired, name: str, cls: str, model_points: np.nda
         return {"object": name, "class": cls, "found": False,
                 "best_rejected_score": None if b is None else float(b.score),
                 "reason": "no pose hypothesis could be verified" if b is None else
-                REJECTIONS[getattr(b, "reason", "") or "score"], "searched": outcome.searched}
+                SEARCH_REJECTIONS[getattr(b, "reason", "") or "score"], "searched": outcome.searched}
     d = outcome.detections[0]
     T = acquired.T_world_frame @ np.asarray(d.T_scene_model)
     entry = {"object": name, "class": cls, "found": True, "T_world_object": T.tolist(), "score": float(d.score),

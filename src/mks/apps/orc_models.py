@@ -33,9 +33,14 @@ POSED_OBJECTS = {
 #: fields, "match": MatchSettings fields}``. The hose nozzle's two ends differ by less than the inlier distance at
 #: the default sampling step, so which way round it lies is often a guess: with the default flip margin (0.015) the
 #: shipped detector turned it end to end on seeds 50 and 85 of the DRC scene and laid it on a bottle on seed 95;
-#: with 0.03, no wrong pose over seeds 0-99 (54 of 100 within 5 deg and 1 cm, against 58 with 3 wrong).
+#: with 0.03, no wrong pose over seeds 0-99 (54 of 100 within 5 deg and 1 cm, against 58 with 3 wrong). The drill
+#: and the nozzle also take the occlusion-aware flip test (``min_occlusion_flip_margin``, off by default: near
+#: symmetric objects such as the bench's milk carton fail it though found right): in the demo, mostly hidden, both
+#: were reported the wrong way round on seeds its fit to the cluster alone could not tell (seeds 0-99 of the demo:
+#: drill 2 wrong and nozzle 7 wrong without it; 0 and 1 with it).
 DETECTOR_SETTINGS = {
-    "nozzle": {"match": {"min_flip_margin": 0.03}},
+    "drill": {"match": {"min_occlusion_flip_margin": 0.03}},
+    "nozzle": {"match": {"min_flip_margin": 0.03, "min_occlusion_flip_margin": 0.03}},
 }
 
 __all__ = ["DETECTOR_SETTINGS", "POSED_OBJECTS", "TRAINING_OBJECTS", "object_detector", "object_model_settings", "TrainingViews", "prepare_models", "prepare_object_models",

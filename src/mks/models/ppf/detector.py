@@ -118,6 +118,13 @@ class MatchSettings:
         :class:`~mks.models.ppf.verify.Verification`) must beat every flip that is no symmetry of the model by
         this much, otherwise the hypothesis is rejected: which way round the object lies is then a guess (a
         nozzle whose hose end looks like its tip end at the sampling step). 0 disables the test.
+    min_occlusion_flip_margin : float
+        With ``flip_check`` and occlusion-aware verification: an instance's occlusion-aware score must also beat
+        that of each of its flips that is no symmetry by this much, otherwise it is rejected (reason ``flip``).
+        The fit to the segment alone can prefer a wrong way round when most of the object is hidden (a drill
+        seen from its back, turned end to end); the whole scene, where a wrong pose puts model points where the
+        sensor saw through, tells them apart or shows that it cannot. 0 (the default) disables the test: objects
+        close to a symmetry they do not have (a milk carton) fail it though found right.
     """
 
     reference_step: int = 5
@@ -147,6 +154,7 @@ class MatchSettings:
     min_slide_drop: float = 0.08
     slide_distance: float = 0.2
     min_flip_margin: float = 0.015
+    min_occlusion_flip_margin: float = 0.0
 
     def __post_init__(self):
         def need(cond, key, what):
@@ -181,10 +189,12 @@ class MatchSettings:
         need(0 <= self.min_slide_drop <= 1, "min_slide_drop", "in [0, 1]")
         need(self.slide_distance > 0, "slide_distance", "positive")
         need(0 <= self.min_flip_margin <= 1, "min_flip_margin", "in [0, 1]")
+        need(0 <= self.min_occlusion_flip_margin <= 1, "min_occlusion_flip_margin", "in [0, 1]")
 
 
 #: Why a verified hypothesis is no instance: its score is below ``min_score``; a flip that is no symmetry fits
-#: within ``min_flip_margin`` (which way round the object lies is a guess); it keeps its score when slid along
+#: within ``min_flip_margin``, or scores within ``min_occlusion_flip_margin`` against the whole scene (which way
+#: round the object lies is a guess); it keeps its score when slid along
 #: its axes (the pinning test, ``min_slide_drop``); a rival pose elsewhere scores within ``min_margin``.
 REJECTIONS = {"score": "score below the minimum",
               "flip": "a flipped pose fits as closely, so which way round it lies is a guess",
@@ -212,12 +222,17 @@ class Detection:
         With occlusion-aware verification, the plain score (None otherwise: it is ``score``).
     occlusion : dict, optional
         With occlusion-aware verification, the counts of :meth:`~mks.models.ppf.occlusion.OcclusionScorer.score`
-        (``score``, ``counted``, ``explained``, ``facing``, ``occluded``, ``violations``).
+        (``score``, ``counted``, ``explained``, ``facing``, ``occluded``, ``violations``) and, for an instance
+        with flips that are no symmetry, ``flip_score``: the best of their occlusion-aware scores (see
+        :class:`MatchSettings` ``min_occlusion_flip_margin``).
     slide_drop : float, optional
         The pinning test's result (see :class:`MatchSettings` ``min_slide_drop``): the least drop of the score
         when the pose is slid along the model's axes; None when the test did not run.
     reason : str
         Why a rejected hypothesis was rejected (empty for an instance): one of :data:`REJECTIONS`.
+    flipped : tuple of ndarray
+        The refined poses of its 180-degree flips that are no symmetry of the model (with ``flip_check``), for
+        the occlusion-aware flip test; not in :meth:`to_json`.
     """
 
     T_scene_model: np.ndarray
@@ -228,6 +243,7 @@ class Detection:
     occlusion: dict | None = None
     slide_drop: float | None = None
     reason: str = ""
+    flipped: tuple = ()
 
     def to_json(self) -> dict:
         """``T_scene_model``, ``score``, ``inlier_fraction``; with occlusion-aware verification also
@@ -596,6 +612,16 @@ class PPFDetector:
             return [], scored[0]
         kept = [d for d in scored if d.score >= s_min]
         best_rejected = next((dataclasses.replace(d, reason="score") for d in scored if d.score < s_min), None)
+        # The occlusion-aware flip test: each instance against its best flip that is no symmetry.
+        kept = [d if not d.flipped else dataclasses.replace(d, occlusion={**d.occlusion, "flip_score": max(
+            self._occlusion_rescore(scorer, Detection(Tf, 0.0, 0.0, 0)).score for Tf in d.flipped)})
+            for d in kept]
+        margin = self.match_settings.min_occlusion_flip_margin
+        turned = [d for d in kept if margin > 0 and d.score - d.occlusion.get("flip_score", 0.0) < margin]
+        if turned:
+            kept = [d for d in kept if not any(d is t for t in turned)]
+            if best_rejected is None or turned[0].score > best_rejected.score:
+                best_rejected = dataclasses.replace(turned[0], reason="flip")
         return kept, best_rejected
 
     predict = detect
@@ -754,7 +780,8 @@ class PPFDetector:
                 k != b and not symmetric[relation(b, k)] and vf.soft > ver.soft - ms.min_flip_margin
                 for k, _, vf in turned)
             if ver.score >= s_min and not guess:
-                found.append(Detection(T, ver.score, ver.inlier_fraction, v))
+                others = tuple(Tf for k, Tf, _ in turned if k != b and not symmetric[relation(b, k)])
+                found.append(Detection(T, ver.score, ver.inlier_fraction, v, flipped=others))
             elif ver.score > rejected.score:
                 rejected = Detection(T, ver.score, ver.inlier_fraction, v,
                                      reason="flip" if ver.score >= s_min else "score")
