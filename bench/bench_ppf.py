@@ -157,8 +157,8 @@ TREE_BUILDS_BEFORE = {"milk": 7, "bun0_bun4": 8, "milk_moved": 8, "bun000": 11, 
 #: per-stage CPU times.
 ANALYSIS = [
     "target <= 0.2 x OpenCV on every case where both run: met on the bunny scans and the mOSD cases; milk and "
-    "milk_moved sit at the target (0.16-0.23 and 0.20-0.29 over the quiet runs of this and the previous revision, "
-    "0.19 and 0.20 in the table above); missed on bun0_bun4 (0.43-0.60). Profile of milk_moved (CPU): voting about 320 ms (2 "
+    "milk_moved sit at the target (their rows above; 0.16-0.29 over the quiet runs of the last two stops); missed "
+    "on bun0_bun4 (its row). Profile of milk_moved at d271d82 (CPU): voting about 320 ms (2 "
     "threads), scene preparation about 165 ms (normal estimation and a second dense k-d tree built in "
     "models/ppf/cloud.py), refinement about 180 ms (ICP 111 ms: 27 calls of about 10 iterations, each query about "
     "0.25 ms), verification about 53 ms. bun0_bun4 (91 ms against OpenCV's 229 ms) is per-call overhead: training "
