@@ -10,16 +10,16 @@ Cases:
 - the rubble scene (``load_scene("rubble", seed=s)``) for the stairs model.
 
 For every case the measured detectors run with ``min_score=0``, up to 5 instances and the ambiguity, pinning and
-occlusion-aware flip tests off, so that the wrong hypotheses are seen too; ``shipped`` is what a user gets, with one instance:
-``PPFDetector()`` with every default, or for the drill and the hose nozzle the demo's settings for them (the
-occlusion-aware flip test, and for the nozzle a wider flip margin: ``mks.apps.orc_models.DETECTOR_SETTINGS``). A pose is *right* when its rotation error is at most 10 degrees, its centroid error at
-most 2 cm and its ADD-S (mean distance of the moved model to the true one, nearest points) at most 0.1 of the
-diameter; it is *within target* at 5 degrees and 1 cm. The hose nozzle is a body of revolution about its x axis
-(only its thin bail handle breaks that), so its rotation error is the angle between the estimated and the true x
-axis, as directed vectors: turned end to end (tip where the hose is) it is wrong. The valve is not symmetric: the
-wheel turns about x, but the pipe and base plate of the mesh fix the roll, so its full rotation error counts. Each
-verification mode of ``PPFDetector`` (``plain``, ``auto``: occlusion-aware with a viewpoint) and the
-correspondence-grouping method are measured.
+occlusion-aware flip tests off, so that the wrong hypotheses are seen too; ``shipped`` is what a user gets, with one
+instance: ``PPFDetector()`` with every default, or for the drill and the hose nozzle the demo's settings for them
+(the occlusion-aware flip test, and for the nozzle a wider flip margin: ``mks.apps.orc_models.DETECTOR_SETTINGS``).
+A pose is *right* when its rotation error is at most 10 degrees, its centroid error at most 2 cm and its ADD-S (mean
+distance of the moved model to the true one, nearest points) at most 0.1 of the diameter; it is *within target* at 5
+degrees and 1 cm. The hose nozzle is a body of revolution about its x axis (only its thin bail handle breaks that),
+so its rotation error is the angle between the estimated and the true x axis, as directed vectors: turned end to end
+(tip where the hose is) it is wrong. The valve is not symmetric: the wheel turns about x, but the pipe and base
+plate of the mesh fix the roll, so its full rotation error counts. Each verification mode of ``PPFDetector``
+(``plain``, ``auto``: occlusion-aware with a viewpoint) and the correspondence-grouping method are measured.
 
 The report for each method: the score distributions of right and wrong hypotheses, and for the *top* hypothesis of
 every case (what a detector reports) the precision and recall at each threshold, with the smallest threshold above
@@ -103,8 +103,9 @@ def _verify_modes() -> list[str]:
 
 def _detectors(model_source, name: str = ""):
     """Fitted detectors on one model: {method: (detector, detect kwargs)}. The measured ones have the ambiguity,
-    pinning and occlusion-aware flip tests off so that every hypothesis is seen; ``shipped`` is what a user gets: ``PPFDetector()`` as
-    is, or for a DRC object its settings in the demo (``mks.apps.orc_models.DETECTOR_SETTINGS``)."""
+    pinning and occlusion-aware flip tests off so that every hypothesis is seen; ``shipped`` is what a user gets:
+    ``PPFDetector()`` as is, or for a DRC object its settings in the demo
+    (``mks.apps.orc_models.DETECTOR_SETTINGS``)."""
     from mks.apps.orc_models import object_detector
     from mks.models.local import CGDetector
 

@@ -6,7 +6,8 @@ short binary data; its ascii reader needs single-space separators; its ascii wri
 (so small values do not round-trip); binary_compressed data is copied field by field into a new array; COUNT > 1
 fields become ``name__0000`` columns. The format is simple enough that an exact, vectorised reader is short:
 binary data becomes a structured view of its records, read into a ``bytes`` object of their own (no copy after the
-read), binary_compressed data zero-copy views of the decompressed block (the codec is python-lzf), and ascii data is parsed by numpy column by column.
+read), binary_compressed data zero-copy views of the decompressed block (the codec is python-lzf), and ascii data
+is parsed by numpy column by column.
 
 Field mapping: a packed colour field ``rgb`` (F 4, or U/I 4) or ``rgba`` (U 4) becomes the frame's ``rgb``
 (uint8, count 3); ``rgba`` also gives ``alpha``, and so does ``rgb`` when its top byte varies (a constant top byte
