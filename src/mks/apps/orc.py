@@ -190,7 +190,7 @@ def run_demo(out_dir: str | os.PathLike = "mks-demo", settings: DemoSettings | N
         A spec without the sensors the settings name.
     """
     from mks.models.classifier import load_model
-    from mks.models.ppf import PPFDetector, PPFModel
+    from mks.models.ppf import PPFModel
     from mks.sensors import Kernel
 
     s = settings or DemoSettings()
@@ -201,7 +201,7 @@ def run_demo(out_dir: str | os.PathLike = "mks-demo", settings: DemoSettings | N
         shapes_path, target_path = prepare_models(Path(models_dir) if models_dir else out / "models", s)
         classes = [str(c) for c in load_model(shapes_path).classes_]
         model = PPFModel.load(target_path)
-        detector = object_detector(s.target, model) if s.target in POSED_OBJECTS else PPFDetector().fit(model)
+        detector = object_detector(s.target, model)
         # The door has no PPF model: it is found by its depth step in the wall and its lever handle.
         others = {n: PPFModel.load(p) for n, p in
                   prepare_object_models(Path(models_dir) if models_dir else out / "models",

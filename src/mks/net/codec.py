@@ -183,10 +183,10 @@ def encode_frame_parts(frame: Frame, *, station: str, sensor: str, seq: int, sta
     Returns None for any other frame (use :func:`encode_frame`). Parameters and errors are those of
     :func:`encode_frame`.
     """
-    T = _rigid(T_world_sensor, "T_world_sensor")
     pieces = serialize_cloud_parts(frame, stamp_ns=int(stamp_ns), frame_id=frame.frame_id)
     if pieces is None:
         return None
+    T = _rigid(T_world_sensor, "T_world_sensor")
     size = sum(len(p) for p in pieces)
     if size > max_payload:
         raise PayloadTooLarge(size, max_payload, f"frame {seq} of {station}/{sensor}")
@@ -215,9 +215,7 @@ def serialize_cloud_parts(frame: Frame, *, stamp_ns: int, frame_id: str) -> tupl
     records = packed_records(frame, plan)
     if records is None:
         return None
-    root = frame[plan[0][0]]
-    while isinstance(root, np.ndarray) and root.base is not None:
-        root = root.base
+    root = _base_buffer(frame[plan[0][0]])
     if type(root) is not bytes or len(root) != records.size or \
             np.frombuffer(root, dtype=np.uint8).ctypes.data != records.ctypes.data:
         return None
@@ -316,14 +314,12 @@ def packed_records(frame: Frame, plan) -> np.ndarray | None:
         return None
     first = frame[fields[0][0]]
     start = first.__array_interface__["data"][0]
-    root = first
     for name, offset, _, count, size in fields:
         arr = frame[name]
         if (arr.__array_interface__["data"][0] != start + offset or arr.strides[0] != step
                 or (count > 1 and arr.strides[1] != size) or not arr.dtype.isnative):
             return None
-    while isinstance(root, np.ndarray) and root.base is not None:
-        root = root.base
+    root = _base_buffer(first)
     try:
         memory = np.frombuffer(root, dtype=np.uint8) if not isinstance(root, np.ndarray) else \
             root.reshape(-1).view(np.uint8)
@@ -333,6 +329,13 @@ def packed_records(frame: Frame, plan) -> np.ndarray | None:
     if not (0 <= at and at + n * step <= memory.size):
         return None  # the records are not all in the buffer the fields share (or that is a copy of it)
     return memory[at:at + n * step]
+
+
+def _base_buffer(arr: np.ndarray):
+    """The object at the end of an array's chain of bases: the buffer its memory belongs to (or the array)."""
+    while isinstance(arr, np.ndarray) and arr.base is not None:
+        arr = arr.base
+    return arr
 
 
 _BIG_ENDIAN_HOST = sys.byteorder == "big"  # the payload is little-endian CDR: a native block is not it

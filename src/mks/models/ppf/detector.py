@@ -617,9 +617,13 @@ class PPFDetector:
             self._occlusion_rescore(scorer, Detection(Tf, 0.0, 0.0, 0)).score for Tf in d.flipped)})
             for d in kept]
         margin = self.match_settings.min_occlusion_flip_margin
-        turned = [d for d in kept if margin > 0 and d.score - d.occlusion.get("flip_score", 0.0) < margin]
+
+        def guess(d: Detection) -> bool:
+            return margin > 0 and d.score - d.occlusion.get("flip_score", 0.0) < margin
+
+        turned = [d for d in kept if guess(d)]
+        kept = [d for d in kept if not guess(d)]
         if turned:
-            kept = [d for d in kept if not any(d is t for t in turned)]
             if best_rejected is None or turned[0].score > best_rejected.score:
                 best_rejected = dataclasses.replace(turned[0], reason="flip")
         return kept, best_rejected
