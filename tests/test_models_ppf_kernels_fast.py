@@ -94,7 +94,7 @@ def test_group_order_is_a_stable_argsort():
     assert np.array_equal(np.diff(bounds), np.bincount(inv))
 
 
-def _tree_scores(scene, vp, T, mp, mn, inlier, depth_margin, angular_radius):
+def _tree_scores(scene, vp, T, mp, mn, inlier, depth_margin, angular_radius, silhouette):
     """The occlusion-aware counts computed with k-d trees, as the scorer defines them."""
     rel = scene - vp
     rng_s = np.linalg.norm(rel, axis=1)
@@ -112,11 +112,14 @@ def _tree_scores(scene, vp, T, mp, mn, inlier, depth_margin, angular_radius):
         violation = observed & (r > rng_m + depth_margin)
     counted = facing & ~occluded
     d, _ = cKDTree(scene).query(p[counted], distance_upper_bound=inlier)
-    return int(counted.sum()), int((np.isfinite(d) & ~violation[counted]).sum()), int(occluded.sum())
+    near = np.isfinite(d)
+    seen_through = violation[counted] & ~near if silhouette else violation[counted]
+    return int(counted.sum()), int((near & ~seen_through).sum()), int(occluded.sum()), int(seen_through.sum())
 
 
+@pytest.mark.parametrize("silhouette", [False, True])
 @pytest.mark.parametrize("with_tree", [False, True])
-def test_occlusion_scorer_matches_the_tree_computation(with_tree):
+def test_occlusion_scorer_matches_the_tree_computation(with_tree, silhouette):
     rng = np.random.default_rng(11)
     # A scene of a wall, a box in front of it and clutter; the model is a patch of the box and its copy moved.
     u = np.linspace(-0.5, 0.5, 120)
@@ -129,9 +132,22 @@ def test_occlusion_scorer_matches_the_tree_computation(with_tree):
     vp = np.zeros(3)
     scorer = OcclusionScorer(scene, vp, depth_margin=0.02, angular_radius=math.radians(0.5),
                              tree=cKDTree(scene) if with_tree else None)
+    seen_through = []
     for shift in ([0, 0, 0], [0.05, 0, 0], [0, 0, -0.3], [0, 0, 0.5]):
         T = np.eye(4)
         T[:3, 3] = shift
-        v = scorer.score(T, mp, mn, inlier_distance=0.004)
-        counted, explained, occluded = _tree_scores(scene, vp, T, mp, mn, 0.004, 0.02, math.radians(0.5))
-        assert (v["counted"], v["explained"], v["occluded"]) == (counted, explained, occluded)
+        v = scorer.score(T, mp, mn, inlier_distance=0.004, explain_silhouette=silhouette)
+        counted, explained, occluded, violations = _tree_scores(scene, vp, T, mp, mn, 0.004, 0.02,
+                                                                math.radians(0.5), silhouette)
+        assert (v["counted"], v["explained"], v["occluded"], v["violations"]) == \
+            (counted, explained, occluded, violations)
+        assert v["score"] == pytest.approx(explained / counted)
+        # Each violation also takes ``violation_penalty`` explained points off, never below zero.
+        for penalty in (0.5, 3.0, 1e3):
+            w = scorer.score(T, mp, mn, inlier_distance=0.004, violation_penalty=penalty,
+                             explain_silhouette=silhouette)
+            assert w["score"] == pytest.approx(max(explained - penalty * violations, 0.0) / counted)
+        seen_through.append(violations)
+    # Floating in front of the box always sees through; in place, only the wall's rays beside the box points do
+    # (the wall behind the box is in this scene), and explain_silhouette explains those.
+    assert seen_through[2] > 0 and (seen_through[0] == 0) == silhouette

@@ -143,6 +143,41 @@ def test_the_occlusion_aware_flip_test_refuses_a_pose_whose_flip_explains_the_sc
         MatchSettings(min_occlusion_flip_margin=-0.1)
 
 
+@pytest.mark.parametrize("field, value", [("violation_penalty", -1.0), ("violation_penalty", float("nan")),
+                                          ("violation_penalty", "2"), ("explain_silhouette", 1)])
+def test_bad_violation_settings_name_the_field(field, value):
+    with pytest.raises(ConfigError, match=field):
+        MatchSettings(**{field: value})
+
+
+def test_the_violation_penalty_reaches_the_detector_score():
+    """Oracle: construction. Half of the L-shape is seen above a floor; where the other half would be, the sensor
+    saw the floor: those model points are violations, and each also takes ``violation_penalty`` explained points
+    off the detector's score."""
+    from mks.models.ppf import Detection
+    from mks.models.ppf.occlusion import OcclusionScorer
+
+    mesh = _l_shape()
+    vp = np.array([0.05, -0.2, 1.5])
+    seen = _seen(mesh, vp, 3)
+    half = seen[seen[:, 0] < np.median(seen[:, 0])]
+    u = np.linspace(-0.6, 0.6, 300)
+    x, y = np.meshgrid(u, u)
+    floor = np.column_stack([x.ravel(), y.ravel(), np.full(x.size, -0.3)])
+    scorer = OcclusionScorer(np.vstack([half, floor]), vp)
+    one = Detection(np.eye(4), 0.9, 0.9, 1)
+    plain = PPFDetector().fit(mesh)
+    base = plain._occlusion_rescore(scorer, one)
+    o = base.occlusion
+    assert o["violations"] > 0.2 * o["counted"]
+    harsh = PPFDetector(match_settings=MatchSettings(violation_penalty=2.0))
+    harsh.model_ = plain.model_
+    d = harsh._occlusion_rescore(scorer, one)
+    assert d.occlusion["violations"] == o["violations"] and d.occlusion["explained"] == o["explained"]
+    assert d.score == pytest.approx(max(o["explained"] - 2 * o["violations"], 0) / o["counted"])
+    assert d.score < base.score == pytest.approx(o["explained"] / o["counted"])
+
+
 def _mean_nearest(points, F):
     """Mean distance from the points moved by ``F`` to the nearest of the points (0 for a symmetry)."""
     from scipy.spatial import cKDTree

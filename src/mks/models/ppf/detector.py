@@ -86,6 +86,16 @@ class MatchSettings:
         Occlusion-aware verification: the score divides by at least this fraction of the model points that face
         the sensor, so that a pose hiding most of the model behind other surfaces (sunk into a table) cannot
         score high on the few points left.
+    violation_penalty : float
+        Occlusion-aware verification: each model point the sensor saw through (a scene point clearly farther on
+        its ray) takes this many explained points off the score as well as counting as unexplained. A wrong pose
+        set against other surfaces explains most of what it shows but claims surfaces where the sensor saw
+        through; a right one, partly hidden, claims almost none (with ``explain_silhouette``).
+    explain_silhouette : bool
+        Occlusion-aware verification: a model point with a scene point within the inlier distance is explained
+        even when its own ray met a farther scene point (a right pose's silhouette, where the ray passes beside
+        the object to the background). Off (the default), such points are violations: they are what tells a
+        near end-symmetric object turned end to end (the hose nozzle) from the right way round.
     flip_check : bool
         Compare every surviving hypothesis with its 180-degree flips about the model's three principal axes
         (each refined by ICP) and keep the best-scoring one: symmetric-looking objects are often found turned
@@ -147,6 +157,8 @@ class MatchSettings:
     occlusion_depth_margin: float = 0.02
     occlusion_angular_radius_deg: float = 0.25
     min_visible_fraction: float = 0.5
+    violation_penalty: float = 0.0
+    explain_silhouette: bool = False
     flip_check: bool = True
     min_occlusion_score: float = 0.9
     min_margin: float = 0.1
@@ -182,6 +194,9 @@ class MatchSettings:
         need(self.occlusion_depth_margin >= 0, "occlusion_depth_margin", ">= 0")
         need(0 < self.occlusion_angular_radius_deg < 90, "occlusion_angular_radius_deg", "in (0, 90)")
         need(0 <= self.min_visible_fraction <= 1, "min_visible_fraction", "in [0, 1]")
+        need(isinstance(self.violation_penalty, (int, float)) and 0 <= self.violation_penalty <= 100,
+             "violation_penalty", "a number in [0, 100]")
+        need(isinstance(self.explain_silhouette, (bool, np.bool_)), "explain_silhouette", "true or false")
         need(isinstance(self.flip_check, (bool, np.bool_)), "flip_check", "true or false")
         need(0 <= self.min_margin <= 1, "min_margin", "in [0, 1]")
         need(0 <= self.min_occlusion_score <= 1, "min_occlusion_score", "in [0, 1]")
@@ -591,11 +606,12 @@ class PPFDetector:
         """``d`` with its occlusion-aware score (the plain one kept as ``plain_score``)."""
         model, ms = self.model_, self.match_settings
         v = scorer.score(d.T_scene_model, model.dense_points, model.dense_normals,
-                         inlier_distance=ms.inlier_distance * model.step)
+                         inlier_distance=ms.inlier_distance * model.step, violation_penalty=ms.violation_penalty,
+                         explain_silhouette=ms.explain_silhouette)
         # Most of the facing model hidden behind other surfaces: too little is left to vouch for the pose.
         floor = ms.min_visible_fraction * v["facing"]
         if v["counted"] < floor:
-            v = {**v, "score": v["explained"] / max(floor, 1.0)}
+            v = {**v, "score": v["score"] * v["counted"] / max(floor, 1.0)}
         return dataclasses.replace(d, score=float(v["score"]), plain_score=d.score, occlusion=v)
 
     def _occlusion_verify(self, found: list[Detection], rejected: Detection | None, s_min: float,

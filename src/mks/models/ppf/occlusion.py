@@ -85,7 +85,7 @@ class OcclusionScorer:
         return nearest_within(self._grids[key], q, key)[0]
 
     def score(self, T_scene_model: np.ndarray, model_points: np.ndarray, model_normals: np.ndarray, *,
-              inlier_distance: float) -> dict:
+              inlier_distance: float, violation_penalty: float = 0.0, explain_silhouette: bool = False) -> dict:
         """Score a pose by the model points the scene explains, among those the sensor could have seen.
 
         Parameters
@@ -96,13 +96,24 @@ class OcclusionScorer:
             Dense model samples and their outward normals, model frame, metres.
         inlier_distance : float
             A model point is explained by a scene point within this distance, metres.
+        violation_penalty : float
+            Each free-space violation also takes this many explained points off the score's numerator (never
+            below 0): a point the sensor saw through is evidence against the pose, where an unexplained point
+            that it did not see is only its absence.
+        explain_silhouette : bool
+            A point with a scene point within ``inlier_distance`` is explained, and no violation, even when its own
+            ray met a farther scene point: at a right pose's silhouette the ray passes just beside the object to
+            the background. Off, such a point is a violation, which is what tells a near end-symmetric object
+            turned end to end (its ends protrude by less than the inlier distance) from the right way round.
 
         Returns
         -------
         dict
-            ``score`` (explained / counted), ``counted``, ``explained``, ``facing``, ``occluded``,
-            ``violations``.
+            ``score`` ((explained - violation_penalty * violations) / counted), ``counted``, ``explained``,
+            ``facing``, ``occluded``, ``violations``.
         """
+        if not (np.isfinite(violation_penalty) and violation_penalty >= 0):
+            raise InputError(f"violation_penalty must be >= 0, got {violation_penalty!r}")
         vp, sp = self.viewpoint, self.points
         mp = transform_points(T_scene_model, np.asarray(model_points, dtype=np.float64))
         mn = transform_vectors(T_scene_model, np.asarray(model_normals, dtype=np.float64))
@@ -121,19 +132,22 @@ class OcclusionScorer:
             occluded = observed & (r_scene < rng_m - self.depth_margin)
             violation = observed & (r_scene > rng_m + self.depth_margin)
         counted = facing & ~occluded
-        d = self._scene_nearest(mp[counted], inlier_distance)
+        near = np.isfinite(self._scene_nearest(mp[counted], inlier_distance))
+        seen_through = violation[counted] & ~near if explain_silhouette else violation[counted]
         # A point is explained by a scene point near it, unless the sensor saw through it along its own ray.
-        explained = int((np.isfinite(d) & ~violation[counted]).sum())
+        explained = int((near & ~seen_through).sum())
         n = int(counted.sum())
-        return {"score": explained / n if n else 0.0, "counted": n, "explained": explained,
-                "facing": int(facing.sum()), "occluded": int(occluded.sum()),
-                "violations": int((violation & counted).sum())}
+        violations = int(seen_through.sum())
+        credit = max(explained - violation_penalty * violations, 0.0)
+        return {"score": credit / n if n else 0.0, "counted": n, "explained": explained,
+                "facing": int(facing.sum()), "occluded": int(occluded.sum()), "violations": violations}
 
 
 def occlusion_aware_score(T_scene_model: np.ndarray, model_points: np.ndarray, model_normals: np.ndarray,
                           scene_points: np.ndarray, viewpoint: np.ndarray, *, inlier_distance: float,
                           depth_margin: float = DEPTH_MARGIN, angular_radius: float = ANGULAR_RADIUS,
-                          tree: cKDTree | None = None) -> dict:
+                          tree: cKDTree | None = None, violation_penalty: float = 0.0,
+                          explain_silhouette: bool = False) -> dict:
     """Score one pose by the model points the scene explains, among those it could have seen.
 
     A one-shot :class:`OcclusionScorer`; to score several poses against one scene, make the scorer once.
@@ -152,12 +166,16 @@ def occlusion_aware_score(T_scene_model: np.ndarray, model_points: np.ndarray, m
         A model point is explained by a scene point within this distance, metres.
     depth_margin, angular_radius, tree
         As in :class:`OcclusionScorer`.
+    violation_penalty, explain_silhouette
+        As in :meth:`OcclusionScorer.score`.
 
     Returns
     -------
     dict
-        ``score`` (explained / counted), ``counted``, ``explained``, ``facing``, ``occluded``, ``violations``.
+        ``score``, ``counted``, ``explained``, ``facing``, ``occluded``, ``violations``, as
+        :meth:`OcclusionScorer.score` gives them.
     """
     scorer = OcclusionScorer(scene_points, viewpoint, depth_margin=depth_margin, angular_radius=angular_radius,
                              tree=tree)
-    return scorer.score(T_scene_model, model_points, model_normals, inlier_distance=inlier_distance)
+    return scorer.score(T_scene_model, model_points, model_normals, inlier_distance=inlier_distance,
+                        violation_penalty=violation_penalty, explain_silhouette=explain_silhouette)
