@@ -37,14 +37,12 @@ POSED_OBJECTS = {
 #: and the nozzle also take the occlusion-aware flip test (``min_occlusion_flip_margin``, off by default: near
 #: symmetric objects such as the bench's milk carton fail it though found right): in the demo, mostly hidden, both
 #: were reported the wrong way round on seeds its fit to the cluster alone could not tell (seeds 0-99 of the demo:
-#: drill 2 wrong and nozzle 7 wrong without it; 0 and 1 with it). The drill's verification also explains its
-#: silhouette (``explain_silhouette``) and charges each point the sensor saw through twice (``violation_penalty``),
-#: with ``min_occlusion_score`` 0.85: in the recognition sweep (seeds 0-49) its best wrong hypothesis per seed then
-#: scored at most 0.78 and 40 seeds were found within target, against 35 before (0.9 without them, where a wrong
-#: pose scored 0.896). The nozzle keeps the plain rule: its silhouette's violations are what tell it end to end.
+#: drill 2 wrong and nozzle 7 wrong without it; 0 and 1 with it). The verification's ``explain_silhouette`` and
+#: ``violation_penalty`` stay off for both: measured on the drill with them on (2, ``min_occlusion_score`` 0.85),
+#: the recognition sweep found 40 of seeds 0-49 within target against 35, but on seed 68 reported a drill turned
+#: end to end (0.919); for the nozzle, its silhouette's violations are what tell it end to end.
 DETECTOR_SETTINGS = {
-    "drill": {"match": {"min_occlusion_flip_margin": 0.03, "explain_silhouette": True, "violation_penalty": 2.0,
-                        "min_occlusion_score": 0.85}},
+    "drill": {"match": {"min_occlusion_flip_margin": 0.03}},
     "nozzle": {"match": {"min_flip_margin": 0.03, "min_occlusion_flip_margin": 0.03}},
 }
 

@@ -611,7 +611,8 @@ class PPFDetector:
         # Most of the facing model hidden behind other surfaces: too little is left to vouch for the pose.
         floor = ms.min_visible_fraction * v["facing"]
         if v["counted"] < floor:
-            v = {**v, "score": v["score"] * v["counted"] / max(floor, 1.0)}
+            credit = max(v["explained"] - ms.violation_penalty * v["violations"], 0.0)
+            v = {**v, "score": credit / max(floor, 1.0)}
         return dataclasses.replace(d, score=float(v["score"]), plain_score=d.score, occlusion=v)
 
     def _occlusion_verify(self, found: list[Detection], rejected: Detection | None, s_min: float,
