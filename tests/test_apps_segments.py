@@ -246,6 +246,8 @@ def test_object_detectors_take_their_settings_and_the_model_cache_follows_them(t
     for name in ("nozzle", "drill"):  # mostly hidden in the demo: the flips are judged against the whole scene
         assert orc_models.object_detector(name, box).match_settings.min_occlusion_flip_margin == 0.03
     assert MatchSettings().min_occlusion_flip_margin == 0.0
+    assert orc_models.object_detector("drill", box).match_settings.max_violation_fraction == 0.25
+    assert MatchSettings().max_violation_fraction == 1.0
     assert orc_models.object_detector("valve", box).match_settings == MatchSettings()
     assert orc_models.object_detector("valve", box, min_margin=0.0).match_settings.min_margin == 0.0
     paths = orc_models.prepare_object_models(tmp_path, ["valve"])

@@ -176,6 +176,16 @@ def test_the_violation_penalty_reaches_the_detector_score():
     assert d.occlusion["violations"] == o["violations"] and d.occlusion["explained"] == o["explained"]
     assert d.score == pytest.approx(max(o["explained"] - 2 * o["violations"], 0) / o["counted"])
     assert d.score < base.score == pytest.approx(o["explained"] / o["counted"])
+    # The same pose against a cap on the fraction seen through: refused above it, whatever its score.
+    frac = o["violations"] / o["counted"]
+    for cap, kept_one in ((frac - 0.01, False), (frac + 0.01, True), (1.0, True)):
+        capped = PPFDetector(match_settings=MatchSettings(max_violation_fraction=cap))
+        capped.model_ = plain.model_
+        kept, rejected = capped._occlusion_verify([one], None, 0.0, scorer)
+        assert (len(kept) == 1) == kept_one
+        assert kept_one or rejected.reason == "seen_through"
+    with pytest.raises(ConfigError, match="max_violation_fraction"):
+        MatchSettings(max_violation_fraction=1.5)
 
 
 def _mean_nearest(points, F):

@@ -367,16 +367,19 @@ def test_the_sender_puts_every_message_in_order_and_recycles_buffers():
 
     pub, lines = _SlowPublisher(fail_on={b"7"}), []
     sender = _Sender(pub, name="test-sender", log=lines.append)
-    sent, seen = [], set()
+    sent, seen, last_use = [], set(), {}
     for k in range(40):
         buf = sender.spare()
         if buf is not None:
-            assert len(buf) == 8 and id(buf) not in {id(p) for p, _ in sent[-2:]}  # never one still queued
+            # Never one still queued or being put: the message it last carried has been put (a failed put, as 7's,
+            # keeps its buffer).
+            assert len(buf) == 8 and last_use[id(buf)] in {a for _, a in pub.got}
             seen.add(id(buf))
         buf = buf if buf is not None else bytearray(8)
         buf[:] = k.to_bytes(8, "little")
         sender.send(buf, str(k).encode())
         sent.append((buf, str(k).encode()))
+        last_use[id(buf)] = str(k).encode()
     sender.close()  # puts what is still queued
     assert [a for _, a in pub.got] == [str(k).encode() for k in range(40) if k != 7]
     assert all(p == int(a).to_bytes(8, "little") for p, a in pub.got)  # each payload as it was when sent

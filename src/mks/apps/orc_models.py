@@ -40,9 +40,12 @@ POSED_OBJECTS = {
 #: drill 2 wrong and nozzle 7 wrong without it; 0 and 1 with it). The verification's ``explain_silhouette`` and
 #: ``violation_penalty`` stay off for both: measured on the drill with them on (2, ``min_occlusion_score`` 0.85),
 #: the recognition sweep found 40 of seeds 0-49 within target against 35, but on seed 68 reported a drill turned
-#: end to end (0.919); for the nozzle, its silhouette's violations are what tell it end to end.
+#: end to end (0.919); for the nozzle, its silhouette's violations are what tell it end to end. The drill refuses a
+#: pose whose counted points the sensor saw through for more than a quarter (``max_violation_fraction``): over the
+#: demo's seeds 0-99 its 78 right poses had at most 0.18 of them, the one wrong pose (seed 47, slid 2.2 cm off a
+#: half-hidden drill) 0.28.
 DETECTOR_SETTINGS = {
-    "drill": {"match": {"min_occlusion_flip_margin": 0.03}},
+    "drill": {"match": {"min_occlusion_flip_margin": 0.03, "max_violation_fraction": 0.25}},
     "nozzle": {"match": {"min_flip_margin": 0.03, "min_occlusion_flip_margin": 0.03}},
 }
 
@@ -84,6 +87,14 @@ class TrainingViews:
         Views with fewer object points are skipped (the demo classifies segments of at least as many).
     descriptor : str
         Global shape descriptor of :class:`~mks.models.classifier.ShapeClassifier`.
+    pair_distance : {"absolute", "normalized"}
+        The descriptor's pair-distance axis (:class:`~mks.models.descriptors.PPFSettings` ``distance``): metres,
+        so that the histogram keeps each object's size (a brick's face and a nozzle's barrel differ mostly in it),
+        or relative to the segment's extent.
+    pair_max_distance : float
+        Range of the absolute pair-distance axis, metres (longer pairs fall in its last bin).
+    pair_distance_bins : int
+        Bins of the pair-distance axis.
     """
 
     width: int = 288
@@ -96,6 +107,9 @@ class TrainingViews:
     base_cut: float = 0.012
     min_points: int = 40
     descriptor: str = "ppf"
+    pair_distance: str = "absolute"
+    pair_max_distance: float = 0.3
+    pair_distance_bins: int = 8
 
 
 def training_segments(*, views_per_class: int = 24, seed: int = 7, views: TrainingViews = TrainingViews(),
@@ -160,12 +174,15 @@ def train_shape_classifier(*, views_per_class: int = 24, seed: int = 7, views: T
     Returns
     -------
     ShapeClassifier
-        The descriptor of ``views`` with a linear SVM, the thesis's classifier.
+        The descriptor of ``views`` (its pair-distance axis as ``views`` says) with a linear SVM, the thesis's
+        classifier.
     """
     from mks.models.classifier import ShapeClassifier
 
     clouds, labels = training_segments(views_per_class=views_per_class, seed=seed, views=views)
-    return ShapeClassifier(descriptor=views.descriptor, kernel="linear").fit(clouds, labels)
+    params = {"distance": views.pair_distance, "max_distance": views.pair_max_distance,
+              "n_distance_bins": views.pair_distance_bins}
+    return ShapeClassifier(descriptor=views.descriptor, kernel="linear", descriptor_params=params).fit(clouds, labels)
 
 
 def prepare_models(folder: Path, settings) -> tuple[Path, Path]:

@@ -96,6 +96,11 @@ class MatchSettings:
         even when its own ray met a farther scene point (a right pose's silhouette, where the ray passes beside
         the object to the background). Off (the default), such points are violations: they are what tells a
         near end-symmetric object turned end to end (the hose nozzle) from the right way round.
+    max_violation_fraction : float
+        Occlusion-aware verification: an instance whose counted model points the sensor saw through exceed this
+        fraction is refused (reason ``seen_through``), whatever its score: a pose slid off a partly hidden object
+        explains what it still covers but claims surface where the sensor saw the background. 1 (the default)
+        disables the test.
     flip_check : bool
         Compare every surviving hypothesis with its 180-degree flips about the model's three principal axes
         (each refined by ICP) and keep the best-scoring one: symmetric-looking objects are often found turned
@@ -159,6 +164,7 @@ class MatchSettings:
     min_visible_fraction: float = 0.5
     violation_penalty: float = 0.0
     explain_silhouette: bool = False
+    max_violation_fraction: float = 1.0
     flip_check: bool = True
     min_occlusion_score: float = 0.9
     min_margin: float = 0.1
@@ -197,6 +203,7 @@ class MatchSettings:
         need(isinstance(self.violation_penalty, (int, float)) and 0 <= self.violation_penalty <= 100,
              "violation_penalty", "a number in [0, 100]")
         need(isinstance(self.explain_silhouette, (bool, np.bool_)), "explain_silhouette", "true or false")
+        need(0 <= self.max_violation_fraction <= 1, "max_violation_fraction", "in [0, 1]")
         need(isinstance(self.flip_check, (bool, np.bool_)), "flip_check", "true or false")
         need(0 <= self.min_margin <= 1, "min_margin", "in [0, 1]")
         need(0 <= self.min_occlusion_score <= 1, "min_occlusion_score", "in [0, 1]")
@@ -210,11 +217,13 @@ class MatchSettings:
 #: Why a verified hypothesis is no instance: its score is below ``min_score``; a flip that is no symmetry fits
 #: within ``min_flip_margin``, or scores within ``min_occlusion_flip_margin`` against the whole scene (which way
 #: round the object lies is a guess); it keeps its score when slid along
-#: its axes (the pinning test, ``min_slide_drop``); a rival pose elsewhere scores within ``min_margin``.
+#: its axes (the pinning test, ``min_slide_drop``); a rival pose elsewhere scores within ``min_margin``; the sensor
+#: saw through more than ``max_violation_fraction`` of its counted points.
 REJECTIONS = {"score": "score below the minimum",
               "flip": "a flipped pose fits as closely, so which way round it lies is a guess",
               "unpinned": "it keeps its score when slid along the scene (the pinning test)",
-              "ambiguous": "another pose scores within the ambiguity margin"}
+              "ambiguous": "another pose scores within the ambiguity margin",
+              "seen_through": "the sensor saw through too much of the surface it claims"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -627,8 +636,14 @@ class PPFDetector:
         scored.sort(key=lambda d: -(d.score + d.plain_score))
         if not found:  # only the plain-rejected hypothesis was scored, to report it
             return [], scored[0]
-        kept = [d for d in scored if d.score >= s_min]
-        best_rejected = next((dataclasses.replace(d, reason="score") for d in scored if d.score < s_min), None)
+        cap = self.match_settings.max_violation_fraction
+
+        def seen_through(d: Detection) -> bool:
+            return d.occlusion["violations"] > cap * max(d.occlusion["counted"], 1)
+
+        kept = [d for d in scored if d.score >= s_min and not seen_through(d)]
+        best_rejected = next((dataclasses.replace(d, reason="score" if d.score < s_min else "seen_through")
+                              for d in scored if d.score < s_min or seen_through(d)), None)
         # The occlusion-aware flip test: each instance against its best flip that is no symmetry.
         kept = [d if not d.flipped else dataclasses.replace(d, occlusion={**d.occlusion, "flip_score": max(
             self._occlusion_rescore(scorer, Detection(Tf, 0.0, 0.0, 0)).score for Tf in d.flipped)})
