@@ -50,7 +50,7 @@ def test_the_search_of_every_cluster_refuses_a_pose_on_a_cluster_confidently_of_
     Classified as a cylinder with confidence 0.9 (above ``fallback_max_other_confidence``, 0.8), it is a
     likeness on another object: refused, with the reason. Less confident, the cluster may be a misclassified
     nozzle: the pose is reported, found by that search."""
-    acquired, segments, cube = _scene(["cylinder", "hose_nozzle"], [confidence, 0.6])
+    acquired, segments, cube = _scene(["cylinder", "hose_nozzle"], [confidence, 0.9])
     det = _Answers(cube)
     s = DemoSettings()
     out = detect_object(det, acquired, segments, s, cls="hose_nozzle", min_coverage=0.6)
@@ -66,7 +66,7 @@ def test_the_search_of_every_cluster_refuses_a_pose_on_a_cluster_confidently_of_
 
 
 def test_a_pose_on_its_own_class_is_kept_and_one_explaining_too_little_is_refused():
-    """Cluster 0 is classified as the object itself: found by the first search, whatever the confidence. A model
+    """Cluster 0 is classified as the object itself, confidently: found by the first search. A model
     half the cube's size explains too little of it (coverage below 0.6): refused as ``coverage``."""
     acquired, segments, cube = _scene(["hose_nozzle", "cylinder"], [0.99, 0.99])
     out = detect_object(_Answers(cube), acquired, segments, DemoSettings(), cls="hose_nozzle", min_coverage=0.6)
@@ -85,3 +85,26 @@ def test_a_bad_fallback_confidence_is_refused():
     for bad in (-0.1, 1.5, float("nan")):
         with pytest.raises(ConfigError, match="fallback_max_other_confidence"):
             DemoSettings(fallback_max_other_confidence=bad)
+
+
+@pytest.mark.parametrize("confidence, searched", [(0.8, "hose_nozzle clusters"), (0.7, "all clusters")])
+def test_a_cluster_the_classifier_is_unsure_of_gets_only_the_strict_search(confidence, searched):
+    """Cluster 0 is classified as the object with a confidence below ``min_class_confidence`` (0.75): it is no
+    candidate of the lenient search of its class, only of the search of every cluster, with that search's
+    thresholds (a brick taken for a nozzle with confidence 0.70 in the demo)."""
+    acquired, segments, cube = _scene(["hose_nozzle", "cylinder"], [confidence, 0.5])
+    det = _Answers(cube)
+    s = DemoSettings()
+    out = detect_object(det, acquired, segments, s, cls="hose_nozzle", min_coverage=0.6)
+    assert out.searched == searched and len(out.detections) == 1
+    want = [(s.min_score, 0.0, 3)] if confidence >= s.min_class_confidence else []
+    assert [c[1:] for c in det.calls] == want + ([] if want else [(s.fallback_min_score,
+                                                                  s.fallback_min_detector_score, 1)])
+
+
+@pytest.mark.parametrize("value", [-0.1, 1.5, float("nan")])
+def test_a_bad_min_class_confidence_names_the_field(value):
+    from mks.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="min_class_confidence"):
+        DemoSettings(min_class_confidence=value)

@@ -105,6 +105,11 @@ class DemoSettings:
     min_cluster_coverage : float
         A further object's pose must explain this fraction of the cluster it lies on (within 1 cm), so that a
         small model found along a larger object is not reported.
+    min_class_confidence : float
+        Only clusters classified as the object with at least this confidence are searched with the lenient
+        thresholds of its class (``min_score``); the others only in the search of every cluster. Over the demo's
+        seeds 0-49 it refuses the one wrong pose (a brick taken for a nozzle with confidence 0.70), at the cost of
+        two drills and two nozzles found within target.
     objects : tuple of str
         Further objects posed and reported (names of :data:`~mks.apps.orc_models.POSED_OBJECTS`): each on the
         clusters classified as its class, then on every cluster; the door, which is no cluster, and its handle
@@ -125,13 +130,14 @@ class DemoSettings:
     fallback_max_other_confidence: float = 0.8
     target: str = TARGET
     min_cluster_coverage: float = 0.6
+    min_class_confidence: float = 0.75
     objects: tuple = ("valve", "nozzle", "door")
     sensors: DemoSensors = DemoSensors()
 
     def __post_init__(self):
-        if not 0.0 <= self.fallback_max_other_confidence <= 1.0:
-            raise ConfigError(f"fallback_max_other_confidence: expected a confidence in [0, 1], got "
-                              f"{self.fallback_max_other_confidence!r}")
+        for key in ("fallback_max_other_confidence", "min_class_confidence"):
+            if not 0.0 <= getattr(self, key) <= 1.0:
+                raise ConfigError(f"{key}: expected a confidence in [0, 1], got {getattr(self, key)!r}")
         unknown = [o for o in self.objects if o not in POSED_OBJECTS or o == self.target]
         if unknown:
             raise ConfigError(f"objects: {unknown} are not posed objects other than the target; choose from "

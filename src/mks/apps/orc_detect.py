@@ -75,7 +75,8 @@ def host_cluster(d, detector, points: np.ndarray, seg: np.ndarray,
 
 def detect_object(detector, acquired, segments: list[dict], settings, *, cls: str,
                   min_coverage: float = 0.0) -> DetectOutcome:
-    """Search one object as :func:`detect_target` does for the class ``cls``; ``min_coverage`` keeps only poses
+    """Search one object as :func:`detect_target` does for the class ``cls`` (its lenient search over the clusters
+    classified as ``cls`` with at least ``settings.min_class_confidence``); ``min_coverage`` keeps only poses
     that explain at least that fraction of the cluster they lie on (:func:`host_cluster`). In the search of
     every cluster, a pose on a cluster classified as another class with at least
     ``settings.fallback_max_other_confidence`` is refused: that search is for a target the classifier missed, not
@@ -84,7 +85,9 @@ def detect_object(detector, acquired, segments: list[dict], settings, *, cls: st
     classified = acquired.classified
     seg = np.asarray(classified["segment"])
     whole = np.asarray(acquired.filtered.transformed(acquired.T_frame_filtered).xyz, dtype=np.float64)
-    class_segments = [o["segment"] for o in segments if o["class"] == cls]
+    # A cluster the classifier is unsure of gets no lenient search of its own: it is searched as any cluster.
+    class_segments = [o["segment"] for o in segments
+                      if o["class"] == cls and o["confidence"] >= settings.min_class_confidence]
     all_segments = [o["segment"] for o in segments]
     seconds = {"match": 0.0, "refine": 0.0}
     searches = [(f"{cls} clusters", class_segments, settings.min_score, 0.0, 3),
