@@ -258,3 +258,25 @@ def test_object_detectors_take_their_settings_and_the_model_cache_follows_them(t
     from mks.models.ppf import PPFModel
 
     assert PPFModel.load(paths["valve"]).settings.sampling_step == 0.06
+
+
+def test_the_demo_classifier_keeps_each_segment_s_size(small_classifier):
+    """Oracle: scaling. The demo's classifier measures pair distances in metres (``TrainingViews``), so a segment
+    and its copy twice as large get different descriptors, where the histogram of distances relative to the
+    extent gives both the same one."""
+    from mks.apps.orc_models import TrainingViews
+    from mks.models.classifier import load_model
+    from mks.models.descriptors import describe
+
+    model = load_model(small_classifier)
+    v = TrainingViews()
+    assert model.descriptor_params == {"distance": v.pair_distance, "max_distance": v.pair_max_distance,
+                                       "n_distance_bins": v.pair_distance_bins}
+    assert v.pair_distance == "absolute"
+    rng = np.random.default_rng(3)
+    d = rng.normal(size=(800, 3)) * [0.03, 0.02, 0.01]
+    cloud = d / np.linalg.norm(d, axis=1, keepdims=True) * [0.06, 0.04, 0.02]  # an ellipsoid's surface
+    a, b = model.transform([cloud, 2.0 * cloud])
+    assert not np.allclose(a, b)
+    rel = {**model.descriptor_params, "distance": "normalized"}
+    np.testing.assert_allclose(describe(cloud, "ppf", rel), describe(2.0 * cloud, "ppf", rel), atol=1e-9)

@@ -37,13 +37,10 @@ POSED_OBJECTS = {
 #: and the nozzle also take the occlusion-aware flip test (``min_occlusion_flip_margin``, off by default: near
 #: symmetric objects such as the bench's milk carton fail it though found right): in the demo, mostly hidden, both
 #: were reported the wrong way round on seeds its fit to the cluster alone could not tell (seeds 0-99 of the demo:
-#: drill 2 wrong and nozzle 7 wrong without it; 0 and 1 with it). The verification's ``explain_silhouette`` and
-#: ``violation_penalty`` stay off for both: measured on the drill with them on (2, ``min_occlusion_score`` 0.85),
-#: the recognition sweep found 40 of seeds 0-49 within target against 35, but on seed 68 reported a drill turned
-#: end to end (0.919); for the nozzle, its silhouette's violations are what tell it end to end. The drill refuses a
-#: pose whose counted points the sensor saw through for more than a quarter (``max_violation_fraction``): over the
-#: demo's seeds 0-99 its 78 right poses had at most 0.18 of them, the one wrong pose (seed 47, slid 2.2 cm off a
-#: half-hidden drill) 0.28.
+#: drill 2 wrong and nozzle 7 wrong without it; 0 and 1 with it). The drill refuses a pose the sensor saw through
+#: for more than a quarter of its counted points (``max_violation_fraction``): over the demo's seeds 0-99 its 78
+#: right poses had at most 0.18, the one wrong pose (seed 47, slid 2.2 cm) 0.28. ``explain_silhouette`` and
+#: ``violation_penalty`` stay off: measured and not adopted (``docs/detection.md``).
 DETECTOR_SETTINGS = {
     "drill": {"match": {"min_occlusion_flip_margin": 0.03, "max_violation_fraction": 0.25}},
     "nozzle": {"match": {"min_flip_margin": 0.03, "min_occlusion_flip_margin": 0.03}},
