@@ -10,10 +10,11 @@ Cases:
 - the rubble scene (``load_scene("rubble", seed=s)``) for the stairs model.
 
 For every case the measured detectors run with ``min_score=0``, up to 5 instances and the ambiguity, pinning,
-occlusion-aware flip and seen-through tests off, so that the wrong hypotheses are seen too; ``shipped`` is what a
-user gets, with one instance: ``PPFDetector()`` with every default, or for the drill and the hose nozzle the
-demo's settings for them (the occlusion-aware flip test; for the drill a cap on the fraction seen through, for the
-nozzle a wider flip margin: ``mks.apps.orc_models.DETECTOR_SETTINGS``).
+occlusion-aware flip, seen-through and segment tests off, so that the wrong hypotheses are seen too; ``shipped``
+is what a user gets, with one instance: ``PPFDetector()`` with every default, or for the drill and the hose nozzle
+the demo's settings for them (``mks.apps.orc_models.DETECTOR_SETTINGS``: the segment test, more candidates
+refined, a lower ``min_occlusion_score`` and the occlusion-aware flip test; for the drill a cap on the fraction
+seen through).
 A pose is *right* when its rotation error is at most 10 degrees, its centroid error at most 2 cm and its ADD-S (mean
 distance of the moved model to the true one, nearest points) at most 0.1 of the diameter; it is *within target* at 5
 degrees and 1 cm. The hose nozzle is a body of revolution about its x axis (only its thin bail handle breaks that),
@@ -104,14 +105,14 @@ def _verify_modes() -> list[str]:
 
 def _detectors(model_source, name: str = ""):
     """Fitted detectors on one model: {method: (detector, detect kwargs)}. The measured ones have the ambiguity,
-    pinning, occlusion-aware flip and seen-through tests off so that every hypothesis is seen; ``shipped`` is what a
-    user gets: ``PPFDetector()`` as is, or for a DRC object its settings in the demo
+    pinning, occlusion-aware flip, seen-through and segment tests off so that every hypothesis is seen; ``shipped``
+    is what a user gets: ``PPFDetector()`` as is, or for a DRC object its settings in the demo
     (``mks.apps.orc_models.DETECTOR_SETTINGS``)."""
     from mks.apps.orc_models import object_detector
     from mks.models.local import CGDetector
 
     ppf = object_detector(name, model_source, min_margin=0.0, min_slide_drop=0.0, min_occlusion_flip_margin=0.0,
-                          max_violation_fraction=1.0)
+                          max_violation_fraction=1.0, min_segment_explained=0.0)
     out = {f"ppf:{m}": (ppf, {} if m == "default" else {"verify": m}) for m in _verify_modes()}
     if _WITH_CG:
         out["cg"] = (CGDetector().fit(model_source), {})
@@ -372,8 +373,8 @@ def run(quick: bool, *, seeds: range | None = None, with_cg: bool = True):
     notes = [f"load average at start: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (shared machine)",
              f"right: within {RIGHT_DEG:.0f} deg, {100 * RIGHT_M:.0f} cm and ADD-S <= {RIGHT_ADDS} diameter (nozzle: "
              "the angle of its x axis, directed); on target: 5 deg and 1 cm; measured methods with min_score=0, up "
-             "to 5 instances and the ambiguity, pinning, occlusion-aware flip and seen-through tests off; 'shipped' is "
-             "PPFDetector() "
+             "to 5 instances and the ambiguity, pinning, occlusion-aware flip, seen-through and segment tests off; "
+             "'shipped' is PPFDetector() "
              "with every default "
              "(the drill and the nozzle: mks.apps.orc_models.DETECTOR_SETTINGS, "
              f"{_settings_line()}), one instance"]

@@ -108,3 +108,30 @@ def test_a_bad_min_class_confidence_names_the_field(value):
 
     with pytest.raises(ConfigError, match="min_class_confidence"):
         DemoSettings(min_class_confidence=value)
+
+
+def test_the_demo_s_detectors_take_its_segment_test_over_the_object_settings():
+    """The demo's fused head cloud keeps a halo of stereo noise about each surface: its detectors take
+    ``DemoSettings.min_segment_explained`` in place of the object's own, and keep the object's other settings."""
+    import trimesh
+
+    from mks.apps.orc import demo_detector
+    from mks.apps.orc_models import DETECTOR_SETTINGS
+
+    mesh = trimesh.creation.box(extents=(0.2, 0.1, 0.05))
+    s = DemoSettings(min_segment_explained=0.42)
+    for name in ("drill", "nozzle", "valve"):
+        ms = demo_detector(name, mesh, s).match_settings
+        assert ms.min_segment_explained == 0.42
+        for key, value in DETECTOR_SETTINGS.get(name, {}).get("match", {}).items():
+            if key != "min_segment_explained":
+                assert getattr(ms, key) == value, (name, key)
+    assert DETECTOR_SETTINGS["drill"]["match"]["min_segment_explained"] > DemoSettings().min_segment_explained
+
+
+@pytest.mark.parametrize("value", [-0.1, 1.5, float("nan")])
+def test_a_bad_demo_segment_test_names_the_field(value):
+    from mks.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="min_segment_explained"):
+        DemoSettings(min_segment_explained=value)

@@ -234,18 +234,20 @@ def test_symmetric_error_counts_the_axis_not_the_turn_about_it(turn_deg, flip, w
 
 
 def test_object_detectors_take_their_settings_and_the_model_cache_follows_them(tmp_path, monkeypatch):
-    """The nozzle's and the drill's detectors refuse guessed flips with their margins; any other object gets the
-    defaults; a change of an object's model settings retrains its cached model."""
+    """The nozzle's and the drill's detectors take the segment test and the occlusion-aware flip test (off by
+    default), the drill the seen-through cap; any other object gets the defaults; a change of an object's model
+    settings retrains its cached model."""
     import trimesh
 
     from mks.apps import orc_models
     from mks.models.ppf import MatchSettings
 
     box = trimesh.creation.box((0.1, 0.06, 0.03))
-    assert orc_models.object_detector("nozzle", box).match_settings.min_flip_margin == 0.03
     for name in ("nozzle", "drill"):  # mostly hidden in the demo: the flips are judged against the whole scene
-        assert orc_models.object_detector(name, box).match_settings.min_occlusion_flip_margin == 0.03
-    assert MatchSettings().min_occlusion_flip_margin == 0.0
+        ms = orc_models.object_detector(name, box).match_settings
+        assert ms.min_occlusion_flip_margin > 0 and ms.min_segment_explained > 0
+        assert ms == MatchSettings(**orc_models.DETECTOR_SETTINGS[name]["match"])
+    assert MatchSettings().min_occlusion_flip_margin == 0.0 and MatchSettings().min_segment_explained == 0.0
     assert orc_models.object_detector("drill", box).match_settings.max_violation_fraction == 0.25
     assert MatchSettings().max_violation_fraction == 1.0
     assert orc_models.object_detector("valve", box).match_settings == MatchSettings()

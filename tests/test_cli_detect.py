@@ -84,6 +84,26 @@ def test_bad_inputs(tmp_path, pcl, capsys):
     assert "--viewpoint" in capsys.readouterr().err
 
 
+def test_the_segment_test_flag(tmp_path, pcl, capsys):
+    """Oracle: the data README (the milk carton stands on the table of the PCL tabletop scene). The table and
+    the carton are one Euclidean cluster, so the segment test refuses the right pose, naming its reason; bad
+    values and the correspondence-grouping method are refused naming the flag."""
+    args = ["detect", "--model", str(pcl / "milk.pcd"), "--scene", str(pcl / "milk_cartoon_all_small_clorox.pcd")]
+    assert main(args + ["--min-segment-explained", "0.85", "--json", "-"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["instances"] == []
+    best = out["best_rejected"]
+    assert best["reason"] == "segment" and 0 <= best["segment_explained"] < 0.85
+    T = np.array(best["T_scene_model"])
+    assert rotation_angle_deg(T, np.eye(4)) < 5 and np.linalg.norm(T[:3, 3]) < 0.01  # right, and refused
+    assert main(args + ["--min-segment-explained", "0.85"]) == 0
+    assert "rejected: it leaves most of the scene segments it lies on unexplained" in capsys.readouterr().out
+    for bad in (["--min-segment-explained", "1.5"], ["--min-segment-explained", "0.5", "--method", "cg"]):
+        assert main(args + bad) == 2
+        err = capsys.readouterr().err
+        assert "mks: error: --min-segment-explained" in err and "milk.pcd" not in err
+
+
 def test_help_subprocess():
     """Oracle: the installed entry point runs and documents the JSON output."""
     out = subprocess.run([sys.executable, "-m", "mks", "detect", "--help"], capture_output=True, text=True,

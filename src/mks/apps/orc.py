@@ -43,7 +43,7 @@ TARGET = "drill"
 
 __all__ = ["Acquired", "DemoResult", "DemoSensors", "DemoSettings", "DetectOutcome", "POSED_OBJECTS", "TARGET",
            "TRAINING_OBJECTS",
-           "bundled_spec", "format_report", "pose_error", "prepare_models", "run_demo", "train_shape_classifier"]
+           "bundled_spec", "demo_detector", "format_report", "pose_error", "prepare_models", "run_demo", "train_shape_classifier"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -110,6 +110,12 @@ class DemoSettings:
         thresholds of its class (``min_score``); the others only in the search of every cluster. Over the demo's
         seeds 0-49 it refuses the one wrong pose (a brick taken for a nozzle with confidence 0.70), at the cost of
         two drills and two nozzles found within target.
+    min_segment_explained : float
+        The detectors' segment test (:class:`~mks.models.ppf.MatchSettings` ``min_segment_explained``) in the
+        demo, for every posed object, in place of the stricter one of
+        :data:`~mks.apps.orc_models.DETECTOR_SETTINGS`: the fused laser and stereo cloud keeps a halo of stereo
+        noise about each surface, which a right pose leaves unexplained (over seeds 0-49 the right drill poses
+        explained 0.64-0.98 of their segments, against 0.91-1.0 in a single RGB-D view).
     objects : tuple of str
         Further objects posed and reported (names of :data:`~mks.apps.orc_models.POSED_OBJECTS`): each on the
         clusters classified as its class, then on every cluster; the door, which is no cluster, and its handle
@@ -131,6 +137,7 @@ class DemoSettings:
     target: str = TARGET
     min_cluster_coverage: float = 0.6
     min_class_confidence: float = 0.75
+    min_segment_explained: float = 0.6
     objects: tuple = ("valve", "nozzle", "door")
     sensors: DemoSensors = DemoSensors()
 
@@ -138,10 +145,19 @@ class DemoSettings:
         for key in ("fallback_max_other_confidence", "min_class_confidence"):
             if not 0.0 <= getattr(self, key) <= 1.0:
                 raise ConfigError(f"{key}: expected a confidence in [0, 1], got {getattr(self, key)!r}")
+        if not 0.0 <= self.min_segment_explained <= 1.0:
+            raise ConfigError(f"min_segment_explained: expected a fraction in [0, 1], got "
+                              f"{self.min_segment_explained!r}")
         unknown = [o for o in self.objects if o not in POSED_OBJECTS or o == self.target]
         if unknown:
             raise ConfigError(f"objects: {unknown} are not posed objects other than the target; choose from "
                               f"{sorted(set(POSED_OBJECTS) - {self.target})}")
+
+
+def demo_detector(name: str, model, settings: DemoSettings):
+    """The detector of posed object ``name`` in the demo: its :data:`~mks.apps.orc_models.DETECTOR_SETTINGS`,
+    with the demo's segment test (``settings.min_segment_explained``)."""
+    return object_detector(name, model, min_segment_explained=settings.min_segment_explained)
 
 
 def bundled_spec() -> Path:
@@ -207,7 +223,7 @@ def run_demo(out_dir: str | os.PathLike = "mks-demo", settings: DemoSettings | N
         shapes_path, target_path = prepare_models(Path(models_dir) if models_dir else out / "models", s)
         classes = [str(c) for c in load_model(shapes_path).classes_]
         model = PPFModel.load(target_path)
-        detector = object_detector(s.target, model)
+        detector = demo_detector(s.target, model, s)
         # The door has no PPF model: it is found by its depth step in the wall and its lever handle.
         others = {n: PPFModel.load(p) for n, p in
                   prepare_object_models(Path(models_dir) if models_dir else out / "models",
@@ -236,7 +252,7 @@ def run_demo(out_dir: str | os.PathLike = "mks-demo", settings: DemoSettings | N
             if name == "door":
                 continue
             cls = POSED_OBJECTS[name][0]
-            got = detect_object(object_detector(name, others[name]), acquired, segments, s, cls=cls,
+            got = detect_object(demo_detector(name, others[name], s), acquired, segments, s, cls=cls,
                                 min_coverage=s.min_cluster_coverage)
             posed.append((name, cls, got))
             for k in outcome.seconds:

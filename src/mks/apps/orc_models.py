@@ -30,20 +30,23 @@ POSED_OBJECTS = {
 }
 
 #: PPF settings of a posed object where the defaults are not the safest measured: ``{"model": ModelSettings
-#: fields, "match": MatchSettings fields}``. The hose nozzle's two ends differ by less than the inlier distance at
-#: the default sampling step, so which way round it lies is often a guess: with the default flip margin (0.015) the
-#: shipped detector turned it end to end on seeds 50 and 85 of the DRC scene and laid it on a bottle on seed 95;
-#: with 0.03, no wrong pose over seeds 0-99 (54 of 100 within 5 deg and 1 cm, against 58 with 3 wrong). The drill
-#: and the nozzle also take the occlusion-aware flip test (``min_occlusion_flip_margin``, off by default: near
-#: symmetric objects such as the bench's milk carton fail it though found right): in the demo, mostly hidden, both
-#: were reported the wrong way round on seeds its fit to the cluster alone could not tell (seeds 0-99 of the demo:
-#: drill 2 wrong and nozzle 7 wrong without it; 0 and 1 with it). The drill refuses a pose the sensor saw through
-#: for more than a quarter of its counted points (``max_violation_fraction``): over the demo's seeds 0-99 its 78
-#: right poses had at most 0.18, the one wrong pose (seed 47, slid 2.2 cm) 0.28. ``explain_silhouette`` and
-#: ``violation_penalty`` stay off: measured and not adopted (``docs/detection.md``).
+#: fields, "match": MatchSettings fields}`` (the measurements are in ``docs/detection.md``). The drill and the
+#: nozzle take the segment test (``min_segment_explained``): a wrong pose set against a larger object (a drill on
+#: the toolbox, a nozzle along the valve's pipe) explains a patch of its cluster, a right one its own cluster.
+#: Refused so, the wrong poses no longer crowd out the right ones: more candidates are refined and a lower
+#: ``min_occlusion_score`` suffices (in a single RGB-D view, seeds 0-99: no wrong pose; drill 45 and nozzle 31 of
+#: seeds 0-49 within target, against 35 and 20). Both keep the occlusion-aware flip test
+#: (``min_occlusion_flip_margin``): mostly hidden, they were found the wrong way round on seeds their fit to the
+#: cluster alone could not tell (the nozzle's at 0.01: its flips score close), and the nozzle's plain flip margin
+#: gives way to it. The drill's ICP runs 25 iterations (10 left seeds 21 and 30 of the
+#: demo 5.6-5.9 deg off); the nozzle's stays at 10 (25 let it slide 2.3 cm along its axis on seed 35). The drill
+#: refuses a pose the sensor saw through for more than a quarter of its counted points (``max_violation_fraction``).
 DETECTOR_SETTINGS = {
-    "drill": {"match": {"min_occlusion_flip_margin": 0.03, "max_violation_fraction": 0.25}},
-    "nozzle": {"match": {"min_flip_margin": 0.03, "min_occlusion_flip_margin": 0.03}},
+    "drill": {"match": {"min_occlusion_flip_margin": 0.03, "max_violation_fraction": 0.25,
+                        "min_segment_explained": 0.85, "min_occlusion_score": 0.7, "candidates": 128, "refine": 32,
+                        "icp_iterations": 25}},
+    "nozzle": {"match": {"min_flip_margin": 0.0, "min_occlusion_flip_margin": 0.01, "min_segment_explained": 0.85,
+                         "min_occlusion_score": 0.8, "candidates": 128, "refine": 32}},
 }
 
 __all__ = ["DETECTOR_SETTINGS", "POSED_OBJECTS", "TRAINING_OBJECTS", "object_detector", "object_model_settings", "TrainingViews", "prepare_models", "prepare_object_models",

@@ -63,6 +63,10 @@ def register(subparsers) -> None:
                          "(hidden model points leave the count, points seen through count against the pose; "
                          "needs a viewpoint), or auto (occlusion-aware when the scene has a viewpoint); the JSON "
                          "says which was used")
+    de.add_argument("--min-segment-explained", type=float, default=None, metavar="F",
+                    help="ppf only: the segment test (<<min_segment_explained>>, off): refuse a pose that lies "
+                         "within the inlier distance of less than this fraction of the scene clusters it touches "
+                         "(a pose set against a larger object explains only a patch of it)")
     de.add_argument("--model-scale", type=float, default=1.0, metavar="S",
                     help="multiply the model's coordinates by S (0.001 for a model in millimetres)")
     de.add_argument("--viewpoint", metavar="X,Y,Z", default=None,
@@ -76,9 +80,9 @@ def register(subparsers) -> None:
     de.set_defaults(func=run_detect)
 
 
-def _detector(path: str, scale: float, sampling_step=None, angle_bins=None):
+def _detector(path: str, scale: float, sampling_step=None, angle_bins=None, match=None):
     from mks.errors import ConfigError
-    from mks.models.ppf import ModelSettings, PPFDetector
+    from mks.models.ppf import MatchSettings, ModelSettings, PPFDetector
     from mks.models.ppf.model import read_model_source
 
     if not scale > 0:
@@ -90,7 +94,7 @@ def _detector(path: str, scale: float, sampling_step=None, angle_bins=None):
         kw["angle_bins"] = angle_bins
     t0 = time.perf_counter()
     source = read_model_source(path)
-    det = PPFDetector(ModelSettings(**kw)).fit(source, scale=scale)
+    det = PPFDetector(ModelSettings(**kw), match or MatchSettings()).fit(source, scale=scale)
     det.train_seconds_ = time.perf_counter() - t0
     return det
 
@@ -155,8 +159,20 @@ def run_detect(args) -> int:
     if args.json is not None:
         check_output_path(args.json, force=args.force)
     viewpoint = "auto" if args.viewpoint is None else np.array(parse_floats(args.viewpoint, "--viewpoint", 3))
+    match = None
+    if args.min_segment_explained is not None:
+        from mks.errors import ConfigError
+        from mks.models.ppf import MatchSettings
+
+        if args.method == "cg":
+            raise ConfigError("--min-segment-explained applies to --method ppf only")
+        try:
+            match = MatchSettings(min_segment_explained=args.min_segment_explained)
+        except ConfigError as e:
+            raise ConfigError(f"--min-segment-explained: {e}") from None
     with about_file(args.model, "model"):
-        det = (_cg_detector if args.method == "cg" else _detector)(args.model, args.model_scale)
+        det = _cg_detector(args.model, args.model_scale) if args.method == "cg" else \
+            _detector(args.model, args.model_scale, match=match)
     with about_file(args.scene, "scene"):
         scene = read(args.scene)
         _warn_scale(det, scene)

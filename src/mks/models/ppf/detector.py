@@ -140,6 +140,19 @@ class MatchSettings:
         seen from its back, turned end to end); the whole scene, where a wrong pose puts model points where the
         sensor saw through, tells them apart or shows that it cannot. 0 (the default) disables the test: objects
         close to a symmetry they do not have (a milk carton) fail it though found right.
+    min_segment_explained : float
+        Segment test: the scene is cut into Euclidean clusters (gap ``segment_gap``); the clusters holding at
+        least ``segment_share`` of the scene points within the inlier distance of the posed model are the pose's
+        segments, and an instance must lie within the inlier distance of at least this fraction of their points
+        (``Detection.segment_explained``), otherwise it is refused (reason ``segment``) and is no rival in the
+        ambiguity test. A wrong pose set against a larger object (a drill on a box, a nozzle along a pipe)
+        explains a patch of it and leaves the rest; a right one, however hidden, explains its own cluster. An
+        object touching another one in the scene merges with it (a carton standing on its table) and is then not
+        found; so is any object in a scene sampled more sparsely than the gap. 0 (the default) disables the test.
+    segment_gap : float
+        Segment test: points closer than this, relative to the sampling step, join one cluster.
+    segment_share : float
+        Segment test: see ``min_segment_explained``.
     """
 
     reference_step: int = 5
@@ -173,6 +186,9 @@ class MatchSettings:
     slide_distance: float = 0.2
     min_flip_margin: float = 0.015
     min_occlusion_flip_margin: float = 0.0
+    min_segment_explained: float = 0.0
+    segment_gap: float = 0.5
+    segment_share: float = 0.1
 
     def __post_init__(self):
         def need(cond, key, what):
@@ -212,18 +228,23 @@ class MatchSettings:
         need(self.slide_distance > 0, "slide_distance", "positive")
         need(0 <= self.min_flip_margin <= 1, "min_flip_margin", "in [0, 1]")
         need(0 <= self.min_occlusion_flip_margin <= 1, "min_occlusion_flip_margin", "in [0, 1]")
+        need(0 <= self.min_segment_explained <= 1, "min_segment_explained", "in [0, 1]")
+        need(self.segment_gap > 0, "segment_gap", "positive")
+        need(0 < self.segment_share <= 1, "segment_share", "in (0, 1]")
 
 
 #: Why a verified hypothesis is no instance: its score is below ``min_score``; a flip that is no symmetry fits
 #: within ``min_flip_margin``, or scores within ``min_occlusion_flip_margin`` against the whole scene (which way
 #: round the object lies is a guess); it keeps its score when slid along
 #: its axes (the pinning test, ``min_slide_drop``); a rival pose elsewhere scores within ``min_margin``; the sensor
-#: saw through more than ``max_violation_fraction`` of its counted points.
+#: saw through more than ``max_violation_fraction`` of its counted points; it leaves most of the scene segments it
+#: lies on unexplained (the segment test, ``min_segment_explained``).
 REJECTIONS = {"score": "score below the minimum",
               "flip": "a flipped pose fits as closely, so which way round it lies is a guess",
               "unpinned": "it keeps its score when slid along the scene (the pinning test)",
               "ambiguous": "another pose scores within the ambiguity margin",
-              "seen_through": "the sensor saw through too much of the surface it claims"}
+              "seen_through": "the sensor saw through too much of the surface it claims",
+              "segment": "it leaves most of the scene segments it lies on unexplained (the segment test)"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -252,6 +273,10 @@ class Detection:
     slide_drop : float, optional
         The pinning test's result (see :class:`MatchSettings` ``min_slide_drop``): the least drop of the score
         when the pose is slid along the model's axes; None when the test did not run.
+    segment_explained : float, optional
+        The segment test's result (see :class:`MatchSettings` ``min_segment_explained``): the fraction of the
+        points of the scene segments the pose lies on that lie within the inlier distance of the posed model;
+        None when the test did not run.
     reason : str
         Why a rejected hypothesis was rejected (empty for an instance): one of :data:`REJECTIONS`.
     flipped : tuple of ndarray
@@ -266,16 +291,19 @@ class Detection:
     plain_score: float | None = None
     occlusion: dict | None = None
     slide_drop: float | None = None
+    segment_explained: float | None = None
     reason: str = ""
     flipped: tuple = ()
 
     def to_json(self) -> dict:
         """``T_scene_model``, ``score``, ``inlier_fraction``; with occlusion-aware verification also
-        ``plain_score`` and ``occlusion``."""
+        ``plain_score`` and ``occlusion``; with the segment test ``segment_explained``."""
         out = {"T_scene_model": np.asarray(self.T_scene_model).tolist(), "score": self.score,
                "inlier_fraction": self.inlier_fraction}
         if self.reason:
             out["reason"] = self.reason
+        if self.segment_explained is not None:
+            out["segment_explained"] = self.segment_explained
         if self.occlusion is not None:
             out["plain_score"] = self.plain_score
             out["occlusion"] = dict(self.occlusion)
@@ -309,14 +337,16 @@ class DetectionResult:
     tree_builds: int = 0
 
     def to_json(self) -> dict:
-        """``instances``, ``seconds``, ``verification``, and ``best_rejected`` (``score``, ``T_scene_model``)
-        when nothing passed."""
+        """``instances``, ``seconds``, ``verification``, and ``best_rejected`` (``score``, ``T_scene_model``,
+        ``reason``; ``segment_explained`` after the segment test) when nothing passed."""
         out = {"instances": [d.to_json() for d in self.instances], "seconds": dict(self.seconds),
                "verification": self.verification}
         if self.best_rejected is not None and not self.instances:
             out["best_rejected"] = {"score": self.best_rejected.score,
                                     "T_scene_model": np.asarray(self.best_rejected.T_scene_model).tolist(),
                                     "reason": self.best_rejected.reason or "score"}
+            if self.best_rejected.segment_explained is not None:
+                out["best_rejected"]["segment_explained"] = self.best_rejected.segment_explained
         return out
 
 
@@ -500,7 +530,9 @@ class PPFDetector:
             s_plain = plain_min if mode == "occlusion" else s_min
             # A few hypotheses beyond the instances asked for are verified too: the rivals of the ambiguity test.
             extra = 2 if ms.min_margin > 0 else 0
-            found, rejected, tried = self._refine_and_verify(poses, votes, cloud, vp, k_max + extra, s_plain)
+            # The segment test may refuse the best ones: every survivor of suppression is verified then.
+            k_verify = max(k_max + extra, ms.refine) if ms.min_segment_explained > 0 else k_max + extra
+            found, rejected, tried = self._refine_and_verify(poses, votes, cloud, vp, k_verify, s_plain)
             if mode == "occlusion":
                 scorer = None
                 if found or rejected is not None:
@@ -511,6 +543,8 @@ class PPFDetector:
                 found, rejected = self._occlusion_verify(found, rejected, s_min, scorer)
                 if ms.min_margin > 0 and found:
                     tried = [self._occlusion_rescore(scorer, d) for d in tried]
+            if ms.min_segment_explained > 0:
+                found, rejected, tried = self._segment_test(found, rejected, tried, points, tree)
             slid = self._slider(cloud, vp, scorer if mode == "occlusion" else None) if ms.min_slide_drop > 0 \
                 else None
             found, rejected = self._unambiguous(found, rejected, k_max, tried, slid)
@@ -538,6 +572,8 @@ class PPFDetector:
             found = [d for d in found if d.slide_drop >= ms.min_slide_drop]
         reported = found[:k_max]
         others = found[k_max:] + unpinned + ([rejected] if rejected is not None else []) + list(tried)
+        # A hypothesis that failed the segment test is no place where the object fits.
+        others = [d for d in others if d.segment_explained is None or d.segment_explained >= ms.min_segment_explained]
         if ms.min_margin <= 0 or not reported:
             return reported, rejected
         pts = model.dense_points
@@ -574,6 +610,53 @@ class PPFDetector:
             return kept, rejected
         # Nothing unambiguous: the best instance becomes the best rejected one.
         return [], dataclasses.replace(reported[0], reason="ambiguous")
+
+    def _segment_test(self, found: list[Detection], rejected: Detection | None, tried: list[Detection],
+                      points: np.ndarray, tree: cKDTree | None
+                      ) -> tuple[list[Detection], Detection | None, list[Detection]]:
+        """Instances that pass the segment test (see :class:`MatchSettings` ``min_segment_explained``), the best
+        rejected hypothesis (the best refused instance, reason ``segment``, when none passes or it outscores the
+        one rejected before) and the rivals that pass."""
+        from mks.geometry.clustering import euclidean_clusters
+        from mks.spatial.kdtree import build_tree
+
+        model, ms = self.model_, self.match_settings
+        keep = finite_rows(points)
+        pts = points if keep.all() else points[keep]
+        if tree is None or tree.n != len(pts):
+            tree = build_tree(pts)
+        labels = euclidean_clusters(pts, tolerance=ms.segment_gap * model.step, tree=tree)
+        sizes = np.bincount(labels[labels >= 0], minlength=1)
+        radius = ms.inlier_distance * model.step
+
+        def explained(d: Detection) -> Detection:
+            moved = transform_points(d.T_scene_model, model.dense_points)
+            near = tree.query_ball_point(moved, radius, return_sorted=False)
+            idx = np.unique(np.fromiter((i for row in near for i in row), dtype=np.int64))
+            hit = labels[idx]
+            hit = hit[hit >= 0]
+            frac = 0.0
+            if hit.size:
+                counts = np.bincount(hit, minlength=len(sizes))
+                own = counts >= ms.segment_share * hit.size
+                # No cluster holds the share (a scene sparser than the gap): nothing vouches for the pose.
+                frac = float(counts[own].sum() / sizes[own].sum()) if own.any() else 0.0
+            return dataclasses.replace(d, segment_explained=frac)
+
+        def passes(d: Detection) -> bool:
+            return d.segment_explained >= ms.min_segment_explained
+
+        checked = [explained(d) for d in found]
+        refused = [d for d in checked if not passes(d)]
+        found = [d for d in checked if passes(d)]
+        # With nothing left, the best hypothesis that passed every other test is the one to report as rejected.
+        if refused and (rejected is None or not found or refused[0].score > rejected.score):
+            rejected = dataclasses.replace(refused[0], reason="segment")
+        if found and ms.min_margin > 0:
+            tried = [d for d in map(explained, tried) if passes(d)]
+            if rejected is not None and rejected.segment_explained is None:
+                rejected = explained(rejected)
+        return found, rejected, tried
 
     def _slider(self, cloud, vp, scorer: OcclusionScorer | None):
         """A function ``Detection -> Detection`` that fills ``slide_drop``: the score (mean of the plain and the
