@@ -35,8 +35,9 @@ def _demo(out: Path, models: Path, seed: int) -> tuple[float, float, dict]:
 def run(quick: bool):
     rows: list[Measurement] = []
     notes = [f"threads: numba {os.environ.get('NUMBA_NUM_THREADS', 'default')} on {os.cpu_count()} cores",
-             "what limits the cached run (target <= 8 s; python -m bench demo_time --profile, in process with "
-             "imports done: 6.4 s): the kernel's acquisition 3.2 s (ray casting both simulated sensors 1.25 s; "
+             "what limits the cached run (target <= 8 s; a profile at an earlier revision, python -m bench "
+             "demo_time --profile, in process with imports done: 6.4 s; this run's stage times are below): the "
+             "kernel's acquisition 3.2 s (ray casting both simulated sensors 1.25 s; "
              "the tabletop segmentation 1.6 s: normals 0.5 s, RANSAC planes 0.3 s since samples are screened by "
              "their normals, clustering and joining 0.55 s), PPF detection of drill, valve and nozzle 1.5 s, the "
              "picture 1.3 s (matplotlib drawing and PNG encoding), the door 0.3 s; outside run_demo, the imports "
