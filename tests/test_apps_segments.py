@@ -282,3 +282,17 @@ def test_the_demo_classifier_keeps_each_segment_s_size(small_classifier):
     assert not np.allclose(a, b)
     rel = {**model.descriptor_params, "distance": "normalized"}
     np.testing.assert_allclose(describe(cloud, "ppf", rel), describe(2.0 * cloud, "ppf", rel), atol=1e-9)
+
+
+@pytest.mark.parametrize("field, value", [("pair_distance", "metres"), ("pair_distance_bins", 0),
+                                          ("pair_max_distance", -0.3), ("descriptor", "shot"), ("width", 2.5),
+                                          ("distance", (2.2, 1.3)), ("elevation_deg", (20.0,)),
+                                          ("voxel_size", float("nan")), ("min_points", 0), ("base_cut", -0.01)])
+def test_bad_training_views_name_the_field(field, value):
+    """A bad setting of the classifier's training views is refused when it is made, naming its own field (not the
+    descriptor's name for it)."""
+    from mks.apps.orc_models import TrainingViews
+    from mks.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=rf"TrainingViews\.{field} must be"):
+        TrainingViews(**{field: value})

@@ -111,6 +111,29 @@ class TrainingViews:
     pair_max_distance: float = 0.3
     pair_distance_bins: int = 8
 
+    def __post_init__(self):
+        from mks.models.descriptors import DESCRIPTORS, DISTANCE_MODES
+        from mks.validation import SettingError, check_choice, check_fraction, check_int, check_positive
+
+        def name(key):
+            return f"TrainingViews.{key}"
+
+        for key, least in (("width", 8), ("height", 8), ("occluders", 0), ("min_points", 1),
+                           ("pair_distance_bins", 1)):
+            check_int(getattr(self, key), name(key), minimum=least)
+        for key in ("focal", "voxel_size", "pair_max_distance"):
+            check_positive(getattr(self, key), name(key))
+        for key, low, high in (("elevation_deg", 0.0, 90.0), ("distance", 1e-3, 1e3)):
+            pair = getattr(self, key)
+            if not (isinstance(pair, (tuple, list)) and len(pair) == 2):
+                raise SettingError(f"{name(key)} must be a pair (low, high), got {pair!r}")
+            lo, hi = (check_fraction(v, name(key), low=low, high=high) for v in pair)
+            if lo > hi:
+                raise SettingError(f"{name(key)} must be a pair with low <= high, got {pair!r}")
+        check_fraction(self.base_cut, name("base_cut"), high=1.0, high_open=True)
+        check_choice(self.descriptor, DESCRIPTORS, name("descriptor"))
+        check_choice(self.pair_distance, DISTANCE_MODES, name("pair_distance"))
+
 
 def training_segments(*, views_per_class: int = 24, seed: int = 7, views: TrainingViews = TrainingViews(),
                       threads: int = 2):
