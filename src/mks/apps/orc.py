@@ -42,8 +42,8 @@ from mks.transform import transform_points
 TARGET = "drill"
 
 __all__ = ["Acquired", "DemoResult", "DemoSensors", "DemoSettings", "DetectOutcome", "POSED_OBJECTS", "TARGET",
-           "TRAINING_OBJECTS",
-           "bundled_spec", "demo_detector", "format_report", "pose_error", "prepare_models", "run_demo", "train_shape_classifier"]
+           "TRAINING_OBJECTS", "bundled_spec", "demo_detector", "format_report", "pose_error", "prepare_models",
+           "run_demo", "train_shape_classifier"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -142,12 +142,10 @@ class DemoSettings:
     sensors: DemoSensors = DemoSensors()
 
     def __post_init__(self):
-        for key in ("fallback_max_other_confidence", "min_class_confidence"):
+        for key, what in (("fallback_max_other_confidence", "a confidence"), ("min_class_confidence", "a confidence"),
+                          ("min_segment_explained", "a fraction")):
             if not 0.0 <= getattr(self, key) <= 1.0:
-                raise ConfigError(f"{key}: expected a confidence in [0, 1], got {getattr(self, key)!r}")
-        if not 0.0 <= self.min_segment_explained <= 1.0:
-            raise ConfigError(f"min_segment_explained: expected a fraction in [0, 1], got "
-                              f"{self.min_segment_explained!r}")
+                raise ConfigError(f"{key}: expected {what} in [0, 1], got {getattr(self, key)!r}")
         unknown = [o for o in self.objects if o not in POSED_OBJECTS or o == self.target]
         if unknown:
             raise ConfigError(f"objects: {unknown} are not posed objects other than the target; choose from "

@@ -38,9 +38,9 @@ POSED_OBJECTS = {
 #: seeds 0-49 within target, against 35 and 20). Both keep the occlusion-aware flip test
 #: (``min_occlusion_flip_margin``): mostly hidden, they were found the wrong way round on seeds their fit to the
 #: cluster alone could not tell (the nozzle's at 0.01: its flips score close), and the nozzle's plain flip margin
-#: gives way to it. The drill's ICP runs 25 iterations (10 left seeds 21 and 30 of the
-#: demo 5.6-5.9 deg off); the nozzle's stays at 10 (25 let it slide 2.3 cm along its axis on seed 35). The drill
-#: refuses a pose the sensor saw through for more than a quarter of its counted points (``max_violation_fraction``).
+#: gives way to it. The drill's ICP runs 25 iterations (10 left seeds 21 and 30 of the demo 5.6-5.9 deg off); the
+#: nozzle's stays at 10 (25 let it slide 2.3 cm along its axis on seed 35). The drill refuses a pose the sensor saw
+#: through for more than a quarter of its counted points (``max_violation_fraction``).
 DETECTOR_SETTINGS = {
     "drill": {"match": {"min_occlusion_flip_margin": 0.03, "max_violation_fraction": 0.25,
                         "min_segment_explained": 0.85, "min_occlusion_score": 0.7, "candidates": 128, "refine": 32,

@@ -82,7 +82,7 @@ def register(subparsers) -> None:
 
 def _detector(path: str, scale: float, sampling_step=None, angle_bins=None, match=None):
     from mks.errors import ConfigError
-    from mks.models.ppf import MatchSettings, ModelSettings, PPFDetector
+    from mks.models.ppf import ModelSettings, PPFDetector
     from mks.models.ppf.model import read_model_source
 
     if not scale > 0:
@@ -94,7 +94,7 @@ def _detector(path: str, scale: float, sampling_step=None, angle_bins=None, matc
         kw["angle_bins"] = angle_bins
     t0 = time.perf_counter()
     source = read_model_source(path)
-    det = PPFDetector(ModelSettings(**kw), match or MatchSettings()).fit(source, scale=scale)
+    det = PPFDetector(ModelSettings(**kw), match).fit(source, scale=scale)
     det.train_seconds_ = time.perf_counter() - t0
     return det
 
